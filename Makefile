@@ -1,0 +1,45 @@
+# Two commands (see README): `make demo` installs everything and registers bundled real data;
+# `make test` installs everything and runs the whole test suite. Both work on a fresh Debian
+# machine with Python 3.11 and are safe to re-run.
+PYTHON ?= python3
+VENV   ?= .venv
+PY      = $(VENV)/bin/python
+STAMP   = $(VENV)/.installed
+
+.PHONY: demo test install system-deps lint bench clean
+
+# Shared libraries Open3D's wheel loads at import time; installed only where missing.
+SYSTEM_LIBS = libgl1 libgomp1 libusb-1.0-0 libegl1 libx11-6
+
+system-deps:
+	@missing=""; for p in $(SYSTEM_LIBS); do \
+	  dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing system libraries:$$missing"; \
+	  SUDO=""; [ "$$(id -u)" -ne 0 ] && SUDO=sudo; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$missing; \
+	fi
+
+$(STAMP): pyproject.toml
+	$(MAKE) system-deps
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: install
+	$(VENV)/bin/registration demo
+
+test: install
+	$(PY) -m pytest -q -n 2 tests
+
+lint: install
+	$(VENV)/bin/ruff check .
+
+bench: install
+	$(PY) scripts/bench_2d.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info

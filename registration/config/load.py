@@ -1,0 +1,90 @@
+"""Resolve a configuration: variant defaults < YAML preset (or config object) < keyword overrides."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import yaml
+from pydantic import ValidationError
+
+from ..types import RegistrationError
+from .schema import VARIANT_DEFAULTS, ICPConfig
+
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
+
+
+def _format_validation_error(err: ValidationError, where: str) -> str:
+    parts = []
+    for e in err.errors():
+        path = ".".join(str(p) for p in e["loc"]) or "(root)"
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key"
+        ctx = e.get("ctx") or {}
+        if "expected" in ctx:
+            msg += f" (allowed: {ctx['expected']})"
+        parts.append(f"{path}: {msg}")
+    return f"{where}: invalid configuration: " + "; ".join(parts)
+
+
+def _read_yaml(path: str | Path) -> dict:
+    p = Path(path)
+    if not p.exists() and not p.suffix and (CONFIG_DIR / f"{p.name}.yaml").exists():
+        p = CONFIG_DIR / f"{p.name}.yaml"  # a preset named without folder and extension
+    if not p.is_file():
+        raise RegistrationError(f"{path}: config file not found")
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        raise RegistrationError(f"{p}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise RegistrationError(f"{p}: a config file must hold a mapping of option: value")
+    return data
+
+
+def load_config(path: str | Path) -> ICPConfig:
+    """Load and validate a YAML preset (with the defaults of the variant it names)."""
+    return resolve_config(config=path)
+
+
+def resolve_config(
+    variant: str | None = None, config: str | Path | ICPConfig | dict | None = None, **overrides
+) -> ICPConfig:
+    """Build the effective configuration.
+
+    Precedence, lowest first: the schema defaults, the recommended defaults of the chosen
+    variant (``VARIANT_DEFAULTS``), the YAML file / config object / dict, then ``overrides``.
+    The variant is ``variant`` if given, else the one the config names, else point-to-line.
+
+    Raises
+    ------
+    RegistrationError
+        With the key's path and the allowed values when something does not validate.
+    """
+    where = "config"
+    if config is None:
+        layer: dict = {}
+    elif isinstance(config, ICPConfig):
+        layer = config.model_dump(exclude_unset=True)
+        where = "config object"
+    elif isinstance(config, dict):
+        layer = dict(config)
+    else:
+        layer = _read_yaml(config)
+        where = str(config)
+    chosen = variant or overrides.get("variant") or layer.get("variant") or "point_to_line"
+    merged: dict = {}
+    merged.update(VARIANT_DEFAULTS.get(chosen, {}))
+    merged.update(layer)
+    where_over = "options" if not layer else where
+    merged.update({k: v for k, v in overrides.items()})
+    merged["variant"] = chosen
+    # a kernel switched off by a later layer must not keep an earlier layer's scale
+    if merged.get("kernel") == "none" and "kernel_scale" not in layer and "kernel_scale" not in overrides:
+        merged.pop("kernel_scale", None)
+    try:
+        return ICPConfig(**merged)
+    except ValidationError as exc:
+        raise RegistrationError(_format_validation_error(exc, where_over)) from None

@@ -1,0 +1,124 @@
+"""The configuration schema: one pydantic model, the single source of truth for every option.
+
+Unknown keys are errors (``extra="forbid"``) and every number has its valid range, so a typo in a
+YAML preset fails with the key's path instead of being silently ignored.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+Variant = Literal["point_to_point", "point_to_line", "point_to_plane", "gicp"]
+Kernel = Literal["none", "huber", "cauchy", "geman_mcclure", "tukey", "welsch"]
+
+VARIANTS: tuple[str, ...] = ("point_to_point", "point_to_line", "point_to_plane", "gicp")
+KERNELS: tuple[str, ...] = ("none", "huber", "cauchy", "geman_mcclure", "tukey", "welsch")
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False)
+
+
+class PyramidLevel(_Strict):
+    """One level of a coarse-to-fine pyramid, solved before the finer ones."""
+
+    stride: int = Field(1, ge=1, le=64, description="2D scans: keep every stride-th point of both scans.")
+    max_correspondence_distance: float | None = Field(
+        None, gt=0, description="Distance gate at this level (m); None keeps the run's value."
+    )
+    max_iterations: int | None = Field(None, ge=1, le=10000, description="Iteration cap at this level.")
+
+
+class QualityGates(_Strict):
+    """Thresholds that decide the pass/fail verdict of a result (None switches a gate off)."""
+
+    min_inliers: int | None = Field(10, ge=0, description="Fewest inlier correspondences accepted.")
+    min_fitness: float | None = Field(
+        0.3, ge=0, le=1, description="Smallest accepted share of source points with an inlier."
+    )
+    max_rmse: float | None = Field(None, gt=0, description="Largest accepted inlier RMSE (metric units).")
+    max_condition_number: float | None = Field(
+        1e4, gt=1, description="Largest accepted condition number of the scaled Hessian."
+    )
+    max_translation: float | None = Field(
+        None, gt=0, description="Largest accepted translation from the initial guess (m): rejects jumps."
+    )
+    max_rotation_deg: float | None = Field(
+        None, gt=0, le=180, description="Largest accepted rotation from the initial guess (degrees)."
+    )
+    fail_on_degenerate: bool = Field(True, description="A degenerate direction fails the verdict.")
+
+
+class ICPConfig(_Strict):
+    """Every option of a registration. ``registration variants`` prints this table."""
+
+    variant: Variant = Field("point_to_line", description="Error metric minimised.")
+    # --- associate
+    correspondence: Literal["kdtree", "projective"] = Field(
+        "kdtree", description="Nearest neighbour by kd-tree, or projective matching for ordered 2D scans."
+    )
+    projective_window: int = Field(
+        4, ge=0, le=100, description="Projective matching: beams searched either side of the projected beam."
+    )
+    max_correspondence_distance: float | None = Field(
+        0.5, gt=0, description="Distance gate (m): pairs farther apart are rejected. None: no gate."
+    )
+    mutual: bool = Field(False, description="Keep only reciprocal nearest neighbours.")
+    normal_gate_deg: float | None = Field(
+        None, gt=0, le=90, description="Reject pairs whose normals differ by more than this (degrees)."
+    )
+    trim_ratio: float = Field(
+        1.0, gt=0, le=1, description="Trimmed ICP: keep this share of the gated pairs with smallest distance."
+    )
+    # --- weight
+    kernel: Kernel = Field("none", description="IRLS robust kernel.")
+    kernel_scale: float | None = Field(
+        None, gt=0, description="Fixed kernel scale (residual units); None re-estimates it by MAD each iteration."
+    )
+    kernel_scale_min: float = Field(
+        0.005, ge=0, description="Floor of the MAD-estimated kernel scale (residual units)."
+    )
+    # --- solve
+    tikhonov: float = Field(
+        0.0, ge=0, description="Tikhonov damping lambda*||xi||^2 added to each Gauss-Newton step."
+    )
+    normals: Literal["auto", "scan", "pca"] = Field(
+        "auto", description="Target normals: from scan neighbours, from a PCA of k neighbours, or auto."
+    )
+    normal_k: int = Field(7, ge=3, le=100, description="Neighbours for PCA normals.")
+    min_linearity: float = Field(
+        0.0, ge=0, le=1, description="Drop target points whose PCA neighbourhood is less line/plane-like."
+    )
+    # --- check
+    max_iterations: int = Field(50, ge=1, le=10000, description="Iteration cap (per pyramid level).")
+    translation_tolerance: float = Field(1e-5, ge=0, description="Stop when the step is below this (m) ...")
+    rotation_tolerance: float = Field(1e-5, ge=0, description="... and below this (rad).")
+    cost_tolerance: float = Field(
+        1e-8, ge=0, description="Stop when the relative change of the cost is below this."
+    )
+    pyramid: list[PyramidLevel] | None = Field(
+        None, description="Coarse-to-fine levels, coarsest first; the full-resolution run follows."
+    )
+    # --- inspect
+    degeneracy_threshold: float = Field(
+        1e-3, gt=0, lt=1, description="Relative eigenvalue under which a direction counts as degenerate."
+    )
+    quality: QualityGates = Field(default_factory=QualityGates)
+
+    @model_validator(mode="after")
+    def _check(self) -> ICPConfig:
+        if self.kernel == "none" and self.kernel_scale is not None:
+            raise ValueError("kernel_scale is set but kernel is 'none'")
+        return self
+
+
+# The recommended configuration of each variant: what a user who names only the variant gets.
+# Measured on the ACES relations (2D) and documented in the README.
+VARIANT_DEFAULTS: dict[str, dict] = {
+    "point_to_point": {"kernel": "huber", "trim_ratio": 0.9, "max_correspondence_distance": 0.5},
+    "point_to_line": {"kernel": "huber", "max_correspondence_distance": 0.5},
+    "point_to_plane": {"kernel": "huber", "max_correspondence_distance": 1.0},
+    "gicp": {"kernel": "none", "max_correspondence_distance": 1.0},
+}

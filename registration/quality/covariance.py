@@ -1,0 +1,28 @@
+"""Covariance of the estimate, ``sigma^2 (J^T W J)^-1`` (lesson, section 8, eq. Cov(xi)).
+
+``sigma^2`` is estimated from the weighted residuals as ``sum(w r^2) / (sum(w) - k)``. This is the
+Gauss-Newton (Hessian) covariance; it ignores correspondence uncertainty, so it is optimistic
+where correspondences are ambiguous (Censi, *An accurate closed-form estimate of ICP's
+covariance*, ICRA 2007, discusses the missing term).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def covariance_from_hessian(H: np.ndarray, residuals: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, float]:
+    """Return ``(covariance (k, k), sigma2)``.
+
+    A singular ``H`` (an exactly degenerate scene) is regularised by ``1e-12 * lambda_max`` so
+    the covariance stays finite but is very large along the unconstrained direction.
+    """
+    k = H.shape[0]
+    wsum = float(w.sum())
+    sigma2 = float(w @ residuals**2) / max(wsum - k, 1.0)
+    top = float(np.linalg.eigvalsh(H)[-1]) if np.all(np.isfinite(H)) else 0.0
+    if top <= 0.0:
+        return np.full((k, k), np.inf), sigma2
+    Hr = H + 1e-12 * top * np.eye(k)
+    cov = sigma2 * np.linalg.inv(Hr)
+    return 0.5 * (cov + cov.T), sigma2

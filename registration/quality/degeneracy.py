@@ -1,0 +1,67 @@
+"""Degeneracy detection from the Gauss-Newton Hessian (lesson, sections 7 and 8).
+
+The raw ``H`` mixes units (translation in m, rotation in rad), so its condition number depends on
+the scene's size. We compare eigenvalues of the *scaled* Hessian ``S^-1 H S^-1`` with
+``S = diag(1, ..., L, ...)``, where ``L`` is the source's RMS radius about the rotation centre:
+a rotation of ``theta`` then counts as an arc length ``L theta`` in metres. A direction whose scaled
+eigenvalue is below ``threshold * lambda_max`` is weakly constrained (Gelfand et al., *Geometrically
+stable sampling for the ICP algorithm*, 3DIM 2003; Zhang et al., *On degeneracy of
+optimization-based state estimation problems*, ICRA 2016).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Degeneracy:
+    """Eigen-analysis of a Hessian; see ``Result`` for the meaning of each field."""
+
+    eigenvalues: np.ndarray
+    eigenvectors: np.ndarray
+    condition_number: float
+    degenerate_directions: np.ndarray
+    rotation_scale: float
+
+
+def analyse_degeneracy(H: np.ndarray, rotation_scale: float, threshold: float) -> Degeneracy:
+    """Eigenvalues, condition number and weak directions of a ``(k, k)`` Hessian.
+
+    Parameters
+    ----------
+    H : (k, k) array
+        ``J^T W J`` in twist coordinates ``(translation, rotation)``.
+    rotation_scale : float
+        ``L`` (m): the length that converts radians to metres for the comparison.
+    threshold : float
+        Relative eigenvalue below which a direction is degenerate.
+    """
+    k = H.shape[0]
+    d = 2 if k == 3 else 3
+    evals, evecs = np.linalg.eigh(H)
+    s = np.ones(k)
+    s[d:] = max(rotation_scale, 1e-9)
+    Hs = H / np.outer(s, s)
+    sev, svec = np.linalg.eigh(Hs)
+    top = float(sev[-1])
+    if top <= 0.0:
+        cond = float("inf")
+        weak = np.ones(k, dtype=bool)
+    else:
+        low = float(sev[0])
+        cond = float("inf") if low <= top * 1e-15 else top / low
+        weak = sev < threshold * top
+    # back to twist coordinates: a unit scaled direction a has twist xi = S^-1 a
+    dirs = (svec[:, weak] / s[:, None]).T
+    if dirs.size:
+        dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    return Degeneracy(
+        eigenvalues=evals,
+        eigenvectors=evecs,
+        condition_number=cond,
+        degenerate_directions=dirs.reshape(-1, k),
+        rotation_scale=float(rotation_scale),
+    )

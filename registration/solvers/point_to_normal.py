@@ -1,0 +1,46 @@
+"""Shared algebra of point-to-line (2D) and point-to-plane (3D): residual along the target normal.
+
+Chen & Medioni, *Object modelling by registration of multiple range images*, IVC 1992; the
+linearisation is the lesson's section 4: ``r = n^T (s - q)``, ``dr/dv = n^T``,
+``dr/d omega = n^T (d s / d omega)`` (2D: ``n^T J s``; 3D: ``(s x n)^T``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import Pairs, solve_increment
+
+
+def normal_residuals(pairs: Pairs) -> np.ndarray:
+    """(K,) signed distances of the source points to the target lines/planes."""
+    return np.einsum("ij,ij->i", pairs.src - pairs.tgt, pairs.tgt_normals)
+
+
+def normal_jacobian(pairs: Pairs) -> np.ndarray:
+    """(K, k) rows ``[n^T, (d s / d omega)^T n]`` of the linearised residual."""
+    s, n = pairs.src, pairs.tgt_normals
+    if s.shape[1] == 2:
+        return np.column_stack([n, s[:, 0] * n[:, 1] - s[:, 1] * n[:, 0]])
+    return np.column_stack([n, np.cross(s, n)])
+
+
+class PointToNormal:
+    """Gauss-Newton on the point-to-line / point-to-plane metric."""
+
+    needs_normals = True
+    needs_covariances = False
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def residuals(self, pairs: Pairs) -> np.ndarray:
+        return normal_residuals(pairs)
+
+    def linearize(self, pairs: Pairs, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        A = normal_jacobian(pairs)
+        Aw = A * w[:, None]
+        return Aw.T @ A, Aw.T @ normal_residuals(pairs)
+
+    def step(self, pairs: Pairs, w: np.ndarray, prior) -> np.ndarray | None:
+        return solve_increment(*self.linearize(pairs, w), prior)

@@ -1,0 +1,76 @@
+"""Point-to-point ICP: weighted Procrustes by SVD (lesson, section 3).
+
+Arun, Huang & Blostein, *Least-squares fitting of two 3-D point sets*, PAMI 1987, with the
+reflection fix of Umeyama, PAMI 1991. In 2D the rotation is the closed-form angle
+``theta = atan2(h12 - h21, h11 + h22)`` for ``H = sum w p' q'^T``: that maximises
+``tr(R H) = cos(theta) (h11 + h22) + sin(theta) (h12 - h21)``. (The lesson prints
+``atan2(h21 - h12, ...)``, which is the angle of ``R^T``: its sign convention is the other one.)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import Pairs, point_jacobian, solve_increment
+
+
+def procrustes(src: np.ndarray, tgt: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Weighted rigid fit ``argmin sum w_i ||R src_i + t - tgt_i||^2``.
+
+    Parameters
+    ----------
+    src, tgt : (K, d) arrays
+        Paired points.
+    w : (K,) array
+        Non-negative weights, not all zero.
+
+    Returns
+    -------
+    (d+1, d+1) array
+        The optimal ``[R t]`` as a homogeneous matrix.
+    """
+    W = float(w.sum())
+    ps = w @ src / W
+    qs = w @ tgt / W
+    P = src - ps
+    Q = tgt - qs
+    H = (P * w[:, None]).T @ Q  # sum w p' q'^T
+    d = src.shape[1]
+    if d == 2:
+        th = np.arctan2(H[0, 1] - H[1, 0], H[0, 0] + H[1, 1])
+        c, s = np.cos(th), np.sin(th)
+        R = np.array([[c, -s], [s, c]])
+    else:
+        U, _, Vt = np.linalg.svd(H)
+        D = np.eye(3)
+        D[2, 2] = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
+        R = Vt.T @ D @ U.T
+    T = np.eye(d + 1)
+    T[:d, :d] = R
+    T[:d, d] = qs - R @ ps
+    return T
+
+
+class PointToPoint:
+    """Euclidean point-to-point metric; closed-form step, Gauss-Newton when a prior is present."""
+
+    name = "point_to_point"
+    needs_normals = False
+    needs_covariances = False
+
+    def residuals(self, pairs: Pairs) -> np.ndarray:
+        diff = pairs.src - pairs.tgt
+        return np.sqrt(np.einsum("ij,ij->i", diff, diff))
+
+    def linearize(self, pairs: Pairs, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        J = point_jacobian(pairs.src)  # (K, d, k)
+        e = pairs.src - pairs.tgt
+        H = np.einsum("n,nij,nik->jk", w, J, J)
+        g = np.einsum("n,nij,ni->j", w, J, e)
+        return H, g
+
+    def step(self, pairs: Pairs, w: np.ndarray, prior) -> np.ndarray | None:
+        if prior is None:
+            return procrustes(pairs.src, pairs.tgt, w)
+        # the closed form has no room for a prior: take the Gauss-Newton step of the same cost
+        return solve_increment(*self.linearize(pairs, w), prior)

@@ -1,0 +1,299 @@
+"""The package's data types: the input ``Cloud`` and the frozen ``Result`` of a registration.
+
+Every field is defined once, here, with its shape, units and frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["Cloud", "IterationRecord", "QualityVerdict", "Result", "RegistrationError"]
+
+
+class RegistrationError(ValueError):
+    """Raised for input that cannot be registered (empty, non-finite, wrong dimension, ...).
+
+    The message is one line that names the problem; the CLI prints it without a traceback.
+    """
+
+
+def _frozen(a: np.ndarray | None) -> np.ndarray | None:
+    if a is None:
+        return None
+    a = np.array(a, dtype=float, copy=True)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Cloud:
+    """A 2D or 3D point cloud in its sensor's frame.
+
+    Attributes
+    ----------
+    points : (N, d) float array
+        Point coordinates, d = 2 or 3, in metres (any consistent unit works).
+    normals : (N, d) float array or None
+        Unit surface normals (2D: line normals), unoriented.
+    covariances : (N, d, d) float array or None
+        Per-point local-shape covariances (for GICP), in units squared.
+    ordered : bool
+        True when the points are an ordered scan (consecutive beams of a 2D laser).
+    beam_index : (N,) int array or None
+        For ordered scans: the beam number of each point (beams without a return are absent).
+    angle_min, angle_increment : float or None
+        For ordered scans: the bearing of beam 0 and the angle between beams, radians, in the
+        sensor frame (x forward, y left). Needed by projective correspondences.
+    """
+
+    points: np.ndarray
+    normals: np.ndarray | None = None
+    covariances: np.ndarray | None = None
+    ordered: bool = False
+    beam_index: np.ndarray | None = None
+    angle_min: float | None = None
+    angle_increment: float | None = None
+
+    def __post_init__(self) -> None:
+        pts = np.asarray(self.points, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] not in (2, 3):
+            raise RegistrationError(
+                f"points must be an (N, 2) or (N, 3) array, got shape {pts.shape}"
+            )
+        object.__setattr__(self, "points", _frozen(pts))
+        n = pts.shape[0]
+        if self.normals is not None:
+            nrm = np.asarray(self.normals, dtype=float)
+            if nrm.shape != pts.shape:
+                raise RegistrationError(f"normals shape {nrm.shape} does not match points {pts.shape}")
+            object.__setattr__(self, "normals", _frozen(nrm))
+        if self.covariances is not None:
+            cov = np.asarray(self.covariances, dtype=float)
+            if cov.shape != (n, pts.shape[1], pts.shape[1]):
+                raise RegistrationError(f"covariances shape {cov.shape} does not match points {pts.shape}")
+            object.__setattr__(self, "covariances", _frozen(cov))
+        if self.beam_index is not None:
+            bi = np.asarray(self.beam_index, dtype=np.int64)
+            if bi.shape != (n,):
+                raise RegistrationError(f"beam_index shape {bi.shape} does not match {n} points")
+            bi.setflags(write=False)
+            object.__setattr__(self, "beam_index", bi)
+
+    @property
+    def dim(self) -> int:
+        """Spatial dimension d (2 or 3)."""
+        return int(self.points.shape[1])
+
+    def __len__(self) -> int:
+        return int(self.points.shape[0])
+
+    def select(self, idx: np.ndarray) -> Cloud:
+        """Sub-cloud with the points at ``idx`` (an index array or boolean mask); keeps per-point fields."""
+        return Cloud(
+            points=self.points[idx],
+            normals=None if self.normals is None else self.normals[idx],
+            covariances=None if self.covariances is None else self.covariances[idx],
+            ordered=self.ordered,
+            beam_index=None if self.beam_index is None else self.beam_index[idx],
+            angle_min=self.angle_min,
+            angle_increment=self.angle_increment,
+        )
+
+    def with_(self, **changes) -> Cloud:
+        """A copy with some fields replaced (e.g. ``cloud.with_(normals=n)``)."""
+        fields = dict(
+            points=self.points,
+            normals=self.normals,
+            covariances=self.covariances,
+            ordered=self.ordered,
+            beam_index=self.beam_index,
+            angle_min=self.angle_min,
+            angle_increment=self.angle_increment,
+        )
+        fields.update(changes)
+        return Cloud(**fields)
+
+
+@dataclass(frozen=True)
+class IterationRecord:
+    """One iteration of the ICP loop.
+
+    Attributes
+    ----------
+    level : int
+        Pyramid level (0 = coarsest; a single-level run has only level 0).
+    cost : float
+        Weighted cost of the minimised metric after the update, divided by the sum of weights
+        (a weighted mean squared residual, units squared).
+    n_inliers : int
+        Correspondences that passed the gates and trimming in this iteration.
+    step_translation : float
+        Norm of the translational part of the applied increment (metres).
+    step_rotation : float
+        Rotation angle of the applied increment (radians).
+    kernel_scale : float or None
+        Robust-kernel scale used in this iteration (residual units), None without a kernel.
+    """
+
+    level: int
+    cost: float
+    n_inliers: int
+    step_translation: float
+    step_rotation: float
+    kernel_scale: float | None
+
+
+@dataclass(frozen=True)
+class QualityVerdict:
+    """Pass/fail of the quality gates, with one human-readable reason per failed gate."""
+
+    passed: bool
+    reasons: tuple[str, ...] = ()
+
+    def __bool__(self) -> bool:  # lets ``if result.quality:`` read naturally
+        return self.passed
+
+
+@dataclass(frozen=True, eq=False)
+class Result:
+    """Outcome of one registration. Immutable; arrays are read-only.
+
+    Attributes
+    ----------
+    T_target_source : (d+1, d+1) float array
+        Homogeneous rigid transform mapping source points into the target frame:
+        ``x_target = R @ x_source + t``.
+    converged : bool
+        True when a convergence criterion (step size or cost change) stopped the loop, False when
+        the iteration cap was hit or the loop had to stop early (too few correspondences).
+    stop_reason : str
+        One of ``"step_size"``, ``"cost_change"``, ``"max_iterations"``,
+        ``"too_few_correspondences"``, ``"singular_system"``.
+    iterations : int
+        Iterations run, over all pyramid levels.
+    history : tuple of IterationRecord
+        Per-iteration cost, inlier count, step size and kernel scale, in order.
+    n_inliers : int
+        Inlier correspondences at the final pose (after gates, mutual check and trimming).
+    fitness : float
+        ``n_inliers`` divided by the number of source points (after preprocessing), in [0, 1].
+    inlier_rmse : float
+        Root mean square of the *unweighted* residuals of the inliers, in the metric that was
+        minimised (Euclidean distance for point-to-point, distance along the normal for
+        point-to-line/plane, Mahalanobis distance for GICP); metres (unitless for GICP).
+    hessian : (k, k) float array
+        Gauss-Newton matrix ``J^T W J`` at the final pose, k = 3 (SE(2)) or 6 (SE(3)), for a left
+        increment ``exp(xi) @ T`` with ``xi = (translation, rotation)`` expressed in the target
+        frame, rotation taken about ``linearization_point``. With residuals in metres the
+        translation block is unitless, the translation-rotation block is in m and the rotation
+        block in m^2 (weights are unitless).
+    linearization_point : (d,) float array
+        The target-frame point about which rotations in ``hessian`` and ``covariance`` are taken
+        (the target cloud's centroid). Choosing it there decouples translation from rotation.
+    eigenvalues : (k,) float array
+        Eigenvalues of ``hessian`` in ascending order.
+    eigenvectors : (k, k) float array
+        Matching unit eigenvectors, one per column.
+    condition_number : float
+        Condition number of the *scaled* Hessian (rotation expressed as arc length at
+        ``rotation_scale``, so both blocks are in metres): largest over smallest eigenvalue;
+        ``inf`` when singular.
+    rotation_scale : float
+        RMS distance (m) of the aligned source inliers from ``linearization_point``: the length
+        that turns radians into metres when eigenvalues are compared.
+    degenerate_directions : (m, k) float array
+        Unit twists (rows, in the same coordinates as ``hessian``) along which the problem is
+        weakly constrained: scaled eigenvalue below ``degeneracy_threshold`` times the largest.
+    covariance : (k, k) float array
+        ``sigma^2 * H^-1`` with ``sigma^2`` the weighted residual variance
+        ``sum(w r^2) / (sum(w) - k)``; the twist covariance in the coordinates of ``hessian``.
+        Entries along degenerate directions are large (a pseudo-inverse is not used).
+    sigma2 : float
+        The residual variance estimate used for ``covariance`` (units squared).
+    quality : QualityVerdict
+        Pass/fail against the configured quality gates, and why.
+    n_source, n_target : int
+        Points used after preprocessing (finite, in range).
+    n_dropped_source, n_dropped_target : int
+        Points dropped by preprocessing (NaN/inf, exact zeros, out of range).
+    variant : str
+        The variant that was run (after resolving ``"auto"``).
+    """
+
+    T_target_source: np.ndarray
+    converged: bool
+    stop_reason: str
+    iterations: int
+    history: tuple[IterationRecord, ...]
+    n_inliers: int
+    fitness: float
+    inlier_rmse: float
+    hessian: np.ndarray
+    linearization_point: np.ndarray
+    eigenvalues: np.ndarray
+    eigenvectors: np.ndarray
+    condition_number: float
+    rotation_scale: float
+    degenerate_directions: np.ndarray
+    covariance: np.ndarray
+    sigma2: float
+    quality: QualityVerdict
+    n_source: int
+    n_target: int
+    n_dropped_source: int = 0
+    n_dropped_target: int = 0
+    variant: str = ""
+    extras: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in (
+            "T_target_source",
+            "hessian",
+            "linearization_point",
+            "eigenvalues",
+            "eigenvectors",
+            "degenerate_directions",
+            "covariance",
+        ):
+            object.__setattr__(self, name, _frozen(getattr(self, name)))
+
+    @property
+    def dim(self) -> int:
+        """Spatial dimension d (2 or 3)."""
+        return int(self.T_target_source.shape[0] - 1)
+
+    @property
+    def is_degenerate(self) -> bool:
+        """True when at least one weakly constrained direction was found."""
+        return self.degenerate_directions.shape[0] > 0
+
+    @property
+    def ok(self) -> bool:
+        """Converged and every quality gate passed."""
+        return self.converged and self.quality.passed
+
+    def to_dict(self) -> dict:
+        """JSON-ready dictionary of every field (arrays as nested lists, inf as the string "inf")."""
+
+        def conv(v):
+            if isinstance(v, np.ndarray):
+                return conv(v.tolist())
+            if isinstance(v, float) and not np.isfinite(v):
+                return str(v)
+            if isinstance(v, (list, tuple)):
+                return [conv(x) for x in v]
+            if isinstance(v, dict):
+                return {k: conv(x) for k, x in v.items()}
+            return v
+
+        out = {}
+        for name in self.__dataclass_fields__:
+            v = getattr(self, name)
+            if name == "history":
+                v = [r.__dict__ for r in v]
+            elif name == "quality":
+                v = {"passed": v.passed, "reasons": list(v.reasons)}
+            out[name] = conv(v)
+        return out

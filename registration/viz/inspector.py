@@ -1,0 +1,64 @@
+"""The inspector protocol: hooks the ICP loop calls, and a null inspector that does nothing."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class IterationState:
+    """What an inspector sees after each iteration (all in the target frame, not centred).
+
+    Attributes
+    ----------
+    level, iteration : int
+        Pyramid level and the iteration's index within the whole run.
+    T_target_source : (d+1, d+1) array
+        Pose after this iteration's update.
+    source_indices, target_indices : (K,) int arrays
+        The pairs used in this iteration (into the level's source and target clouds).
+    weights : (K,) array
+        Their final weights (kernel x gates).
+    residuals : (K,) array
+        Their residuals in the minimised metric before the update.
+    cost, kernel_scale, step_translation, step_rotation : float
+        As in ``IterationRecord``.
+    """
+
+    level: int
+    iteration: int
+    T_target_source: np.ndarray
+    source_indices: np.ndarray
+    target_indices: np.ndarray
+    weights: np.ndarray
+    residuals: np.ndarray
+    cost: float
+    kernel_scale: float | None
+    step_translation: float
+    step_rotation: float
+
+
+class Inspector(Protocol):
+    """Receives the loop's progress. Implementations must not modify what they are given."""
+
+    def on_level(self, level: int, source, target) -> None: ...
+
+    def on_iteration(self, state: IterationState) -> None: ...
+
+    def on_result(self, result) -> None: ...
+
+
+class NullInspector:
+    """The default inspector: does nothing (the loop skips building states for it)."""
+
+    def on_level(self, level: int, source, target) -> None:
+        pass
+
+    def on_iteration(self, state: IterationState) -> None:
+        pass
+
+    def on_result(self, result) -> None:
+        pass

@@ -1,0 +1,27 @@
+"""Geometric gates beyond the distance gate (which the matchers apply while searching)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def normal_gate(
+    source_normals_t: np.ndarray, target_normals: np.ndarray, max_angle_deg: float
+) -> np.ndarray:
+    """Normal-compatibility gate ``|n_s . n_t| >= cos(theta_max)`` (lesson, section 5).
+
+    Parameters
+    ----------
+    source_normals_t : (K, d) array
+        Source normals rotated into the target frame.
+    target_normals : (K, d) array
+        Normals of the matched target points.
+    max_angle_deg : float
+        Largest accepted angle between the (unoriented) normals, degrees.
+
+    Returns
+    -------
+    (K,) bool array
+    """
+    cos = np.abs(np.einsum("ij,ij->i", source_normals_t, target_normals))
+    return cos >= np.cos(np.deg2rad(max_angle_deg))
