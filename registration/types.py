@@ -169,7 +169,8 @@ class Result:
         True when a convergence criterion (step size or cost change) stopped the loop, False when
         the iteration cap was hit or the loop had to stop early (too few correspondences).
     stop_reason : str
-        One of ``"step_size"``, ``"cost_change"``, ``"max_iterations"``,
+        One of ``"step_size"``, ``"cost_change"``, ``"cycle"`` (the last two increments cancel:
+        a 2-cycle between correspondence sets), ``"max_iterations"``,
         ``"too_few_correspondences"``, ``"singular_system"``.
     iterations : int
         Iterations run, over all pyramid levels.

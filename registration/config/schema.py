@@ -82,7 +82,7 @@ class ICPConfig(_Strict):
     )
     # --- solve
     tikhonov: float = Field(
-        0.0, ge=0, description="Tikhonov damping lambda*||xi||^2 added to each Gauss-Newton step."
+        0.0, ge=0, description="Tikhonov term lambda*||xi||^2 on the motion xi away from the initial guess."
     )
     normals: Literal["auto", "scan", "pca"] = Field(
         "auto", description="Target normals: from scan neighbours, from a PCA of k neighbours, or auto."
@@ -93,8 +93,8 @@ class ICPConfig(_Strict):
     )
     # --- check
     max_iterations: int = Field(50, ge=1, le=10000, description="Iteration cap (per pyramid level).")
-    translation_tolerance: float = Field(1e-5, ge=0, description="Stop when the step is below this (m) ...")
-    rotation_tolerance: float = Field(1e-5, ge=0, description="... and below this (rad).")
+    translation_tolerance: float = Field(1e-4, ge=0, description="Stop when the step is below this (m) ...")
+    rotation_tolerance: float = Field(1e-4, ge=0, description="... and below this (rad).")
     cost_tolerance: float = Field(
         1e-8, ge=0, description="Stop when the relative change of the cost is below this."
     )
@@ -118,7 +118,8 @@ class ICPConfig(_Strict):
 # Measured on the ACES relations (2D) and documented in the README.
 VARIANT_DEFAULTS: dict[str, dict] = {
     "point_to_point": {"kernel": "huber", "trim_ratio": 0.9, "max_correspondence_distance": 0.5},
-    "point_to_line": {"kernel": "huber", "max_correspondence_distance": 0.5},
+    # Cauchy with a MAD scale: 0.030 m / 0.32 deg mean on ACES, vs 0.031 m / 0.33 deg for Huber
+    "point_to_line": {"kernel": "cauchy", "max_correspondence_distance": 0.5},
     "point_to_plane": {"kernel": "huber", "max_correspondence_distance": 1.0},
     "gicp": {"kernel": "none", "max_correspondence_distance": 1.0},
 }

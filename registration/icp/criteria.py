@@ -8,10 +8,11 @@ from .. import lie
 
 STEP_SIZE = "step_size"
 COST_CHANGE = "cost_change"
+CYCLE = "cycle"
 MAX_ITERATIONS = "max_iterations"
 TOO_FEW = "too_few_correspondences"
 SINGULAR = "singular_system"
-CONVERGED_REASONS = (STEP_SIZE, COST_CHANGE)
+CONVERGED_REASONS = (STEP_SIZE, COST_CHANGE, CYCLE)
 
 
 def step_sizes(dT: np.ndarray) -> tuple[float, float]:
@@ -20,14 +21,24 @@ def step_sizes(dT: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(dT[:d, d])), lie.rotation_angle(dT)
 
 
-def check(step_t: float, step_r: float, cost: float, prev_cost: float, cfg) -> str | None:
-    """The reason to stop after this iteration, or None to go on.
+def check(
+    dT: np.ndarray, prev_dT: np.ndarray | None, cost: float, prev_cost: float, cfg
+) -> tuple[str | None, float, float]:
+    """The reason to stop after this iteration (or None to go on), and the step's sizes.
 
     Step size: both the translation and the rotation of the increment are below their
-    tolerances. Cost change: ``|prev - cost| <= cost_tolerance * prev`` (relative).
+    tolerances. Cycle: the last two increments cancel (their composition is below the
+    tolerances): nearest-neighbour ICP has reached a 2-cycle of the alternation, flipping between
+    two correspondence sets, and further iterations would only repeat it. Cost change:
+    ``|prev - cost| <= cost_tolerance * prev`` (relative).
     """
+    step_t, step_r = step_sizes(dT)
     if step_t <= cfg.translation_tolerance and step_r <= cfg.rotation_tolerance:
-        return STEP_SIZE
+        return STEP_SIZE, step_t, step_r
+    if prev_dT is not None:
+        ct, cr = step_sizes(dT @ prev_dT)
+        if ct <= cfg.translation_tolerance and cr <= cfg.rotation_tolerance:
+            return CYCLE, step_t, step_r
     if np.isfinite(prev_cost) and abs(prev_cost - cost) <= cfg.cost_tolerance * max(prev_cost, 1e-300):
-        return COST_CHANGE
-    return None
+        return COST_CHANGE, step_t, step_r
+    return None, step_t, step_r

@@ -175,7 +175,12 @@ class ICP:
         prior_add = None
         if cfg.tikhonov > 0.0 or prior_pose is not None:
             prior_c = None if prior_pose is None else to_c @ np.asarray(prior_pose, float) @ from_c
-            prior_add = make_prior(cfg.tikhonov, prior_c, prior_information)
+            info = None if prior_information is None else np.asarray(prior_information, float)
+            if info is not None and info.shape != (lie.dof(d), lie.dof(d)):
+                raise RegistrationError(f"prior_information must be {lie.dof(d)}x{lie.dof(d)}")
+            if prior_c is not None and info is None:
+                raise RegistrationError("prior_pose needs prior_information")
+            prior_add = make_prior(cfg.tikhonov, T, prior_c, info)
         k = lie.dof(d)
         sensor_origin = -tgt.centroid  # the target sensor's origin in centred coordinates
 
@@ -191,6 +196,7 @@ class ICP:
                 insp.on_level(li, src_l, tgt_l)
             dmax = level.max_correspondence_distance
             prev_cost = np.inf
+            prev_dT = None
             stop = criteria.MAX_ITERATIONS
             for _ in range(level.max_iterations):
                 # associate (distance gate inside the search; normal gate, mutual check, trimming)
@@ -216,15 +222,14 @@ class ICP:
                     break
                 T = dT @ T
                 # check
-                st, sr = criteria.step_sizes(dT)
+                reason, st, sr = criteria.check(dT, prev_dT, cost, prev_cost, cfg)
                 history.append(IterationRecord(li, cost, int(sel.size), st, sr, scale))
                 if insp is not None:
                     insp.on_iteration(
                         IterationState(li, len(history) - 1, _translation(tgt.centroid) @ T @ lie.inverse(from_c),
                                        sel, tidx, w, r, cost, scale, st, sr)
                     )
-                reason = criteria.check(st, sr, cost, prev_cost, cfg)
-                prev_cost = cost
+                prev_cost, prev_dT = cost, dT
                 if reason is not None:
                     stop = reason
                     break

@@ -1,0 +1,71 @@
+"""Configuration: schema validation, precedence, and every preset in configs/ run once."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import room_2d
+
+import registration as reg
+from registration import lie
+from registration.config import VARIANT_DEFAULTS, ICPConfig, resolve_config
+
+CONFIGS = sorted((Path(__file__).parents[1] / "configs").glob("*.yaml"))
+
+
+def test_unknown_key_is_rejected_with_its_path(tmp_path):
+    p = tmp_path / "bad.yaml"
+    p.write_text("variant: point_to_line\nkernal: huber\n")
+    with pytest.raises(reg.RegistrationError, match="kernal: unknown key"):
+        resolve_config(config=p)
+
+
+def test_out_of_range_and_bad_choice_are_rejected(tmp_path):
+    with pytest.raises(reg.RegistrationError, match="trim_ratio"):
+        resolve_config(trim_ratio=1.5)
+    with pytest.raises(reg.RegistrationError, match="kernel.*huber"):
+        resolve_config(kernel="hubber")
+    p = tmp_path / "nested.yaml"
+    p.write_text("quality:\n  min_fitness: 2\n")
+    with pytest.raises(reg.RegistrationError, match="quality.min_fitness"):
+        resolve_config(config=p)
+
+
+def test_precedence_defaults_yaml_overrides(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text("variant: point_to_line\nmax_iterations: 33\nkernel: huber\n")
+    base = resolve_config(variant="point_to_line")
+    assert base.kernel == VARIANT_DEFAULTS["point_to_line"]["kernel"]
+    assert base.max_iterations == ICPConfig().max_iterations
+    from_yaml = resolve_config(config=p)
+    assert from_yaml.max_iterations == 33 and from_yaml.kernel == "huber"
+    over = resolve_config(config=p, max_iterations=7)
+    assert over.max_iterations == 7 and over.kernel == "huber"
+
+
+def test_preset_by_name_and_missing_file():
+    assert resolve_config(config="lesson_2d").kernel_scale == 0.05
+    with pytest.raises(reg.RegistrationError, match="not found"):
+        resolve_config(config="no_such_preset")
+
+
+def test_invalid_yaml(tmp_path):
+    p = tmp_path / "x.yaml"
+    p.write_text("variant: [unclosed\n")
+    with pytest.raises(reg.RegistrationError, match="not valid YAML"):
+        resolve_config(config=p)
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
+def test_every_preset_runs(path):
+    cfg = resolve_config(config=path)
+    if cfg.variant in ("point_to_plane",):
+        pytest.skip("3D-only preset; run by the 3D tests")
+    ref = room_2d()
+    T = lie.from_xytheta(0.1, -0.08, 0.04)
+    r = reg.align(lie.transform_points(lie.inverse(T), ref), ref, config=path)
+    E = lie.inverse(T) @ r.T_target_source
+    assert np.linalg.norm(E[:2, 2]) < 1e-3 and lie.rotation_angle(E) < 1e-3, path.name
+    assert r.converged
