@@ -125,14 +125,15 @@ class Output:
     def table(self, title: str, columns: list[str], rows: list[list[str]], caption: str | None = None,
               show_header: bool = True) -> None:
         if self.console is not None:
+            from rich.markup import escape
             from rich.table import Table
 
-            t = Table(title=title, caption=caption, show_header=show_header, caption_justify="left",
-                      title_justify="left")
+            t = Table(title=escape(title), caption=None if caption is None else escape(caption),
+                      show_header=show_header, caption_justify="left", title_justify="left")
             for i, c in enumerate(columns):
-                t.add_column(c, justify="left" if i < 2 else "right", overflow="fold")
+                t.add_column(escape(c), justify="left" if i < 2 else "right", overflow="fold")
             for r in rows:
-                t.add_row(*r)
+                t.add_row(*(escape(x) for x in r))
             self.console.print(t)
             return
         widths = [len(c) if show_header else 0 for c in columns]
@@ -154,7 +155,9 @@ class Output:
 
     def note(self, text: str) -> None:
         if self.console is not None:
-            self.console.print(text, highlight=False)
+            from rich.markup import escape
+
+            self.console.print(escape(text), highlight=False)
         else:
             print(text)
 

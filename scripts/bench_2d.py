@@ -322,7 +322,7 @@ def report(out: Output, results: list[tuple[str, int, dict[str, Stats]]], textbo
             kdq = [med(x) for x in s.kdq_s]
             rows_a.append([wl, v, str(n), _ms(med(ours)), _ms(pct(ours, 90)), f"{med(s.iters):.0f}",
                            f"{min(s.iters)}-{max(s.iters)}", _err(s.err, 0, ".4f"), _err(s.err, 1, ".3f"),
-                           _err(s.init_err, 0, ".3f"), f"{sum(s.converged)}/{n}"])
+                           _err(s.init_err, 0, ".4f"), _err(s.init_err, 1, ".3f"), f"{sum(s.converged)}/{n}"])
             if textbook:
                 fx = [med(x) for x in s.tb_fixed_s]
                 cv = [med(x) for x in s.tb_conv_s]
@@ -339,7 +339,7 @@ def report(out: Output, results: list[tuple[str, int, dict[str, Stats]]], textbo
                            f"{verdict(med(ovh), OVERHEAD_TARGET)} ({med(ovh):.2f})"])
     out.table("Our ICP: registration.ICP(resolve_config(variant=v)).register, variant defaults",
               ["workload", "variant", "pairs", "ms", "ms p90", "iters", "iters range", "err t [m] med/max",
-               "err r [deg] med/max", "init err t [m]", "converged"], rows_a,
+               "err r [deg] med/max", "init err t [m]", "init err r [deg]", "converged"], rows_a,
               caption="ms: median over repeats per pair, then median (p90) over pairs. err: vs relations / truth.")
     if textbook:
         out.table("Textbook brute-force O(N*M) ICP (Python loop over source points) on the same pairs",

@@ -1,0 +1,241 @@
+"""Command line: ``registration align | evaluate | variants | demo``.
+
+Exit codes (all commands): 0 converged and every quality gate passed; 1 internal error; 2 bad usage
+or unreadable input; 3 did not converge; 4 converged but a quality gate failed.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+
+EXIT_OK, EXIT_INTERNAL, EXIT_USAGE, EXIT_NOT_CONVERGED, EXIT_QUALITY = 0, 1, 2, 3, 4
+
+EXIT_HELP = (
+    "Exit codes: 0 converged and every quality gate passed; 1 internal error; 2 bad usage or "
+    "unreadable input; 3 did not converge; 4 converged but a quality gate failed."
+)
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="Rigid scan registration (ICP and its variants) for 2D laser scans and 3D clouds. " + EXIT_HELP,
+    pretty_exceptions_enable=False,
+)
+
+BUNDLED = Path(__file__).resolve().parents[1] / "tests" / "data"
+
+
+def _fail(msg: str, code: int = EXIT_USAGE) -> None:
+    typer.echo(f"error: {msg}", err=True)
+    raise typer.Exit(code)
+
+
+def _parse_init(spec: str | None, dim: int) -> np.ndarray | None:
+    from . import lie
+
+    if spec is None:
+        return None
+    p = Path(spec)
+    if p.is_file():
+        try:
+            T = np.loadtxt(p, ndmin=2)
+        except ValueError as exc:
+            _fail(f"{spec}: not a numeric matrix ({exc})")
+    else:
+        try:
+            v = [float(x) for x in spec.split(",")]
+        except ValueError:
+            _fail(f"--init {spec!r}: neither a matrix file nor x,y,yaw / x,y,z,roll,pitch,yaw")
+        if dim == 2 and len(v) == 3:
+            T = lie.from_xytheta(*v)
+        elif dim == 3 and len(v) == 6:
+            from scipy.spatial.transform import Rotation
+
+            T = np.eye(4)
+            T[:3, :3] = Rotation.from_euler("xyz", v[3:]).as_matrix()
+            T[:3, 3] = v[:3]
+        else:
+            _fail(f"--init {spec!r}: expected {'x,y,yaw' if dim == 2 else 'x,y,z,roll,pitch,yaw'}")
+    if T.shape != (dim + 1, dim + 1) or not lie.is_rigid(T):
+        _fail(f"--init {spec}: not a rigid {dim + 1}x{dim + 1} transform")
+    return T
+
+
+def _exit_code(result) -> int:
+    if not result.converged:
+        return EXIT_NOT_CONVERGED
+    if not result.quality.passed:
+        return EXIT_QUALITY
+    return EXIT_OK
+
+
+def _summary(result) -> str:
+    from scipy.spatial.transform import Rotation
+
+    T = result.T_target_source
+    d = result.dim
+    if d == 2:
+        pose = f"x={T[0, 2]:.4f} m  y={T[1, 2]:.4f} m  yaw={np.degrees(np.arctan2(T[1, 0], T[0, 0])):.4f} deg"
+    else:
+        rpy = np.degrees(Rotation.from_matrix(T[:3, :3]).as_euler("xyz"))
+        pose = (f"x={T[0, 3]:.4f} y={T[1, 3]:.4f} z={T[2, 3]:.4f} m  roll={rpy[0]:.3f} pitch={rpy[1]:.3f} "
+                f"yaw={rpy[2]:.3f} deg")
+    lines = [
+        f"pose T_target_source: {pose}",
+        "matrix:\n" + np.array2string(T, precision=6, suppress_small=True),
+        f"variant: {result.variant}   converged: {result.converged} ({result.stop_reason})   "
+        f"iterations: {result.iterations}",
+        f"inliers: {result.n_inliers}/{result.n_source}   fitness: {result.fitness:.3f}   "
+        f"inlier RMSE: {result.inlier_rmse:.4g}",
+        f"Hessian eigenvalues: {np.array2string(result.eigenvalues, precision=4)}   "
+        f"condition (scaled): {result.condition_number:.3g}",
+    ]
+    if result.is_degenerate:
+        lines.append("degenerate directions (twist x,y,[z],rot): "
+                     + "; ".join(np.array2string(v, precision=3) for v in result.degenerate_directions))
+    verdict = "PASS" if result.quality.passed else "FAIL: " + "; ".join(result.quality.reasons)
+    lines.append(f"quality: {verdict}")
+    return "\n".join(lines)
+
+
+@app.command()
+def align(
+    source: Annotated[str, typer.Argument(help="Source file (moved onto the target); log.clf.bz2#N for a scan.")],
+    target: Annotated[str, typer.Argument(help="Target file.")],
+    variant: Annotated[str | None, typer.Option(help="point_to_point | point_to_line | point_to_plane | gicp")] = None,
+    config: Annotated[str | None, typer.Option(help="YAML preset (a path, or a name in configs/).")] = None,
+    init: Annotated[str | None, typer.Option(help="Initial T_target_source: matrix file, x,y,yaw or "
+                                                  "x,y,z,roll,pitch,yaw (m, rad).")] = None,
+    max_distance: Annotated[float | None, typer.Option(help="Correspondence distance gate (m).")] = None,
+    output: Annotated[Path | None, typer.Option(help="Write every Result field + config as JSON.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Machine-readable summary on stdout.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing; use the exit code.")] = False,
+) -> None:
+    """Register SOURCE onto TARGET and print the pose and its quality report."""
+    from . import __version__
+    from .api import align as do_align
+    from .config import resolve_config
+    from .io import load_cloud, write_atomic
+    from .types import RegistrationError
+
+    try:
+        src = load_cloud(source)
+        tgt = load_cloud(target)
+        if src.dim != tgt.dim:
+            _fail(f"{source} is {src.dim}D but {target} is {tgt.dim}D")
+        T0 = _parse_init(init, src.dim)
+        overrides = {} if max_distance is None else {"max_correspondence_distance": max_distance}
+        cfg = resolve_config(variant=variant, config=config, **overrides)
+    except RegistrationError as exc:
+        _fail(str(exc))
+    try:
+        result = do_align(src, tgt, init=T0, config=cfg)
+    except RegistrationError as exc:
+        _fail(f"{source} onto {target}: {exc}")
+    payload = result.to_dict()
+    payload["config"] = cfg.model_dump()
+    payload["versions"] = {"registration": __version__, "numpy": np.__version__, "python": sys.version.split()[0]}
+    if output is not None:
+        write_atomic(output, json.dumps(payload, indent=1))
+    if as_json:
+        typer.echo(json.dumps(payload))
+    elif not quiet:
+        typer.echo(_summary(result))
+    raise typer.Exit(_exit_code(result))
+
+
+@app.command()
+def evaluate(
+    log: Annotated[Path, typer.Argument(help="CARMEN log (.clf / .clf.bz2).")],
+    relations: Annotated[Path, typer.Argument(help="Relations file (t1 t2 dx dy dz droll dpitch dyaw).")],
+    config: Annotated[str | None, typer.Option(help="YAML preset.")] = None,
+    variant: Annotated[str | None, typer.Option(help="Variant.")] = None,
+    max_dt: Annotated[float, typer.Option(help="Only relations with t2 - t1 <= this (s).")] = 5.0,
+    max_range: Annotated[float, typer.Option(help="No-return range (m).")] = 50.0,
+) -> None:
+    """Register the scan pairs of a relations file and report errors (Kümmerle et al. 2009)."""
+    from .evaluation import evaluate_relations
+    from .types import RegistrationError
+
+    try:
+        res = evaluate_relations(log, relations, config=config, variant=variant, max_dt=max_dt, max_range=max_range)
+    except RegistrationError as exc:
+        _fail(str(exc))
+    typer.echo(json.dumps(res.summary(), indent=1))
+
+
+@app.command()
+def variants() -> None:
+    """List every variant and option with its meaning, default and valid range (from the schema)."""
+    from .config.schema import KERNELS, VARIANT_DEFAULTS, VARIANTS, ICPConfig, QualityGates
+
+    typer.echo("variants: " + ", ".join(VARIANTS))
+    typer.echo("kernels:  " + ", ".join(KERNELS))
+    for v, d in VARIANT_DEFAULTS.items():
+        typer.echo(f"  {v} defaults: {d}")
+    for title, model in (("options", ICPConfig), ("quality gates (quality.*)", QualityGates)):
+        typer.echo(f"\n{title}:")
+        for name, f in model.model_fields.items():
+            rng = [f"{type(m).__name__.lower()} {getattr(m, type(m).__name__.lower(), '')}"
+                   for m in f.metadata if type(m).__name__ in ("Ge", "Gt", "Le", "Lt")]
+            default = f.default if f.default_factory is None else "(see below)"
+            extra = f"  [{', '.join(rng)}]" if rng else ""
+            typer.echo(f"  {name} = {default!r}{extra}\n      {f.description or ''}")
+
+
+@app.command()
+def demo(
+    data: Annotated[Path, typer.Option(help="Folder with carmen-2d/aces.clf.bz2 and aces.relations.")] = BUNDLED,
+) -> None:
+    """Register the bundled ACES scan pairs (695 relations) and compare with odometry and plain ICP."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from .evaluation import evaluate_relations
+
+    log, rel = data / "carmen-2d" / "aces.clf.bz2", data / "carmen-2d" / "aces.relations"
+    if not log.is_file() or not rel.is_file():
+        _fail(f"{data}: bundled ACES data not found")
+    console = Console(width=160)
+    console.print("[bold]ACES building (Kümmerle et al. 2009): later scan onto earlier, odometry init, "
+                  "relations with t2 - t1 <= 5 s[/bold]")
+    runs = [
+        ("point_to_line, recommended (scan2d_robust)", dict(config="scan2d_robust")),
+        ("point_to_point, recommended", dict(variant="point_to_point")),
+        ("point_to_line, no kernel", dict(variant="point_to_line", kernel="none")),
+    ]
+    table = Table()
+    for col in ("method", "pairs", "trans mean ± std (m)", "median (m)", "max (m)", "rot mean ± std (°)",
+                "median (°)", "converged", "median ms"):
+        table.add_column(col, justify="right" if col != "method" else "left")
+    odo = None
+    for name, kw in runs:
+        s = evaluate_relations(log, rel, **kw).summary()
+        odo = s
+        table.add_row(name, str(s["relations"]), f"{s['trans_mean_m']:.4f} ± {s['trans_std_m']:.4f}",
+                      f"{s['trans_median_m']:.4f}", f"{s['trans_max_m']:.3f}",
+                      f"{s['rot_mean_deg']:.3f} ± {s['rot_std_deg']:.3f}", f"{s['rot_median_deg']:.3f}",
+                      f"{s['converged']}/{s['relations']}", f"{s['median_ms']:.2f}")
+    table.add_row("odometry (the initial guess)", str(odo["relations"]), f"{odo['odom_trans_mean_m']:.4f}", "", "",
+                  f"{odo['odom_rot_mean_deg']:.3f}", "", "", "")
+    console.print(table)
+
+
+def main() -> None:  # pragma: no cover - console entry for `python -m registration`
+    try:
+        app()
+    except SystemExit:
+        raise
+    except Exception as exc:  # an internal error: one line, exit 1
+        typer.echo(f"internal error: {type(exc).__name__}: {exc}", err=True)
+        sys.exit(EXIT_INTERNAL)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,146 @@
+"""The console script, run as a subprocess: exit codes, JSON output, clear one-line errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import room_2d
+
+from registration import lie
+from registration.evaluation import pose_error
+from registration.io import read_carmen, read_relations
+
+EXE = shutil.which("registration", path=os.path.dirname(sys.executable)) or shutil.which("registration")
+
+
+def run(*args, cwd=None):
+    cmd = [EXE, *map(str, args)] if EXE else [sys.executable, "-m", "registration", *map(str, args)]
+    return subprocess.run(cmd, capture_output=True, text=True, cwd=cwd, timeout=120)
+
+
+def assert_clean_error(p, code=2, needle=""):
+    assert p.returncode == code, (p.returncode, p.stdout, p.stderr)
+    assert "Traceback" not in p.stderr and "Traceback" not in p.stdout
+    lines = [ln for ln in p.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, p.stderr
+    assert needle in lines[0], lines[0]
+
+
+def test_align_two_aces_scans_against_the_relation(tmp_path, data_dir):
+    log = data_dir / "carmen-2d" / "aces.clf.bz2"
+    rel = next(r for r in read_relations(data_dir / "carmen-2d" / "aces.relations") if r.t2 - r.t1 <= 5)
+    scans = read_carmen(log)
+    i1 = next(s.index for s in scans if abs(s.timestamp - rel.t1) < 1e-6)
+    i2 = next(s.index for s in scans if abs(s.timestamp - rel.t2) < 1e-6)
+    odo = lie.inverse(scans[i1].T_world_laser) @ scans[i2].T_world_laser
+    x, y, th = odo[0, 2], odo[1, 2], np.arctan2(odo[1, 0], odo[0, 0])
+    out = tmp_path / "result.json"
+    p = run("align", f"{log}#{i2}", f"{log}#{i1}", "--init", f"{x},{y},{th}", "--output", out)
+    assert p.returncode in (0, 4), p.stderr
+    assert "pose T_target_source" in p.stdout
+    doc = json.loads(out.read_text())
+    T = np.array(doc["T_target_source"])
+    et, er = pose_error(T, rel.T_t1_t2)
+    assert et < 0.1 and er < 1.0
+    assert doc["config"]["variant"] == "point_to_line" and "versions" in doc
+    assert not list(tmp_path.glob(".*.tmp"))  # no temporary left behind
+
+
+def test_json_summary_and_exit_zero(tmp_path):
+    ref = room_2d()
+    T = lie.from_xytheta(0.1, -0.05, 0.03)
+    np.savetxt(tmp_path / "tgt.txt", ref)
+    np.save(tmp_path / "src.npy", lie.transform_points(lie.inverse(T), ref))
+    p = run("align", tmp_path / "src.npy", tmp_path / "tgt.txt", "--json")
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    assert np.allclose(doc["T_target_source"], T, atol=1e-4)
+    assert doc["quality"]["passed"] is True
+
+
+def test_degenerate_scene_exits_4(tmp_path):
+    x = np.linspace(-5, 5, 300)
+    wall = np.column_stack([x, np.full_like(x, 2.0)])
+    np.savetxt(tmp_path / "a.csv", wall, delimiter=",", header="x,y", comments="")
+    np.savetxt(tmp_path / "b.csv", wall + [0.0, 0.05], delimiter=",")
+    p = run("align", tmp_path / "b.csv", tmp_path / "a.csv")
+    assert p.returncode == 4, (p.stdout, p.stderr)
+    assert "degenerate" in p.stdout
+
+
+def test_far_apart_clouds_exit_3(tmp_path):
+    ref = room_2d()
+    np.save(tmp_path / "t.npy", ref)
+    np.save(tmp_path / "s.npy", ref + [50.0, 0.0])
+    p = run("align", tmp_path / "s.npy", tmp_path / "t.npy", "--quiet")
+    assert p.returncode == 3 and p.stdout == ""
+
+
+def _write(path: Path, data: bytes) -> Path:
+    path.write_bytes(data)
+    return path
+
+
+@pytest.mark.parametrize(
+    "make, needle",
+    [
+        (lambda d: d / "missing.npy", "no such file"),
+        (lambda d: d, "is a directory"),
+        (lambda d: _write(d / "e.txt", b""), "empty file"),
+        (lambda d: _write(d / "w.txt", b"1 2\n3 x\n"), "non-numeric"),
+        (lambda d: _write(d / "f.ply2", b"1 2\n"), "unsupported file type"),
+        (lambda d: _write(d / "bad.npy", b"\x93NUMPY garbage"), "not a readable .npy"),
+        (lambda d: _write(d / "one.txt", b"1 2\n"), "has 1 valid points"),
+    ],
+)
+def test_bad_inputs_exit_2_with_one_line(tmp_path, make, needle):
+    good = tmp_path / "good.npy"
+    np.save(good, room_2d())
+    out = tmp_path / "out.json"
+    p = run("align", make(tmp_path), good, "--output", out)
+    assert_clean_error(p, 2, needle)
+    assert not out.exists()
+
+
+def test_bad_init_and_config_exit_2(tmp_path):
+    good = tmp_path / "good.npy"
+    np.save(good, room_2d())
+    assert_clean_error(run("align", good, good, "--init", "1,2"), 2, "x,y,yaw")
+    (tmp_path / "m.txt").write_text("2 0 0\n0 1 0\n0 0 1\n")
+    assert_clean_error(run("align", good, good, "--init", tmp_path / "m.txt"), 2, "rigid")
+    (tmp_path / "c.yaml").write_text("kernal: huber\n")
+    assert_clean_error(run("align", good, good, "--config", tmp_path / "c.yaml"), 2, "kernal: unknown key")
+
+
+def test_log_without_scan_selector(data_dir):
+    log = data_dir / "carmen-2d" / "aces.clf.bz2"
+    assert_clean_error(run("align", log, f"{log}#0"), 2, "pick one")
+    assert_clean_error(run("align", f"{log}#999999", f"{log}#0"), 2, "out of range")
+
+
+def test_variants_lists_every_option():
+    p = run("variants")
+    assert p.returncode == 0
+    from registration.config import ICPConfig
+
+    for name in ICPConfig.model_fields:
+        assert name in p.stdout
+
+
+def test_help_documents_exit_codes():
+    p = run("--help")
+    assert p.returncode == 0
+    assert "Exit codes" in p.stdout
+
+
+def test_corrupt_log_is_a_clean_error(tmp_path):
+    bad = tmp_path / "broken.clf.bz2"
+    bad.write_bytes(Path(__file__).read_bytes()[:100])
+    assert_clean_error(run("align", f"{bad}#0", f"{bad}#1"), 2, "broken.clf.bz2")
