@@ -130,18 +130,23 @@ def exp_se3(xi: np.ndarray) -> np.ndarray:
 
 
 def _so3_log(R: np.ndarray) -> np.ndarray:
-    cos_th = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
-    th = float(np.arccos(cos_th))
+    """Rotation vector of R. The angle comes from atan2 (accurate at 0 and at pi alike); near pi
+    the axis is read from the symmetric part ``(R + R^T)/2 - cos(th) I = (1 - cos(th)) a a^T``
+    and its sign from the antisymmetric part ``vee(R - R^T) = 2 sin(th) a``."""
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    s2 = float(np.linalg.norm(v))  # 2 sin(th)
+    c = (np.trace(R) - 1.0) / 2.0
+    th = float(np.arctan2(s2 / 2.0, c))
     if th < 1e-8:
-        return 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if np.pi - th < 1e-6:
-        # near pi the antisymmetric part vanishes: take the axis from the symmetric part
-        B = (R + np.eye(3)) / 2.0
-        axis = np.sqrt(np.clip(np.diag(B), 0.0, None))
-        k = int(np.argmax(axis))
-        axis = B[k] / np.sqrt(B[k, k])
-        return th * axis / np.linalg.norm(axis)
-    return th / (2.0 * np.sin(th)) * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+        return 0.5 * v  # first order: R ~ I + [w]x
+    if c > -0.9:
+        return th * v / s2
+    B = 0.5 * (R + R.T) - c * np.eye(3)
+    k = int(np.argmax(np.diag(B)))
+    a = B[k] / np.linalg.norm(B[k])
+    if a @ v < 0.0:
+        a = -a
+    return th * a
 
 
 def log_se3(T: np.ndarray) -> np.ndarray:

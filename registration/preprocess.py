@@ -143,3 +143,62 @@ def stride(cloud: Cloud, step: int) -> Cloud:
     if step <= 1:
         return cloud
     return cloud.select(np.arange(0, len(cloud), step))
+
+
+def crop_range(cloud: Cloud, min_range: float, max_range: float | None) -> tuple[Cloud, int]:
+    """Keep points with ``min_range <= |p| <= max_range`` (distance from the sensor origin)."""
+    if min_range <= 0.0 and max_range is None:
+        return cloud, 0
+    r = np.linalg.norm(cloud.points, axis=1)
+    keep = r >= min_range
+    if max_range is not None:
+        keep &= r <= max_range
+    n_drop = int((~keep).sum())
+    return (cloud.select(keep) if n_drop else cloud), n_drop
+
+
+def _to_o3d(points: np.ndarray):
+    import open3d as o3d
+
+    p3 = points if points.shape[1] == 3 else np.column_stack([points, np.zeros(len(points))])
+    # Open3D needs a writeable, contiguous float64 buffer (Cloud arrays are read-only)
+    return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.array(p3, dtype=np.float64, order="C")))
+
+
+def remove_statistical_outliers(cloud: Cloud, neighbors: int, std_ratio: float) -> tuple[Cloud, int]:
+    """Open3D's statistical outlier removal (Rusu et al. 2008): drop points whose mean distance to
+    their ``neighbors`` nearest is more than ``std_ratio`` standard deviations above the average."""
+    _, keep = _to_o3d(cloud.points).remove_statistical_outlier(neighbors, std_ratio)
+    keep = np.asarray(keep, dtype=np.int64)
+    n_drop = len(cloud) - keep.size
+    return (cloud.select(keep) if n_drop else cloud), n_drop
+
+
+def voxel_downsample(cloud: Cloud, voxel: float) -> Cloud:
+    """Average the points in each ``voxel``-sized cube (square in 2D); per-point fields are dropped.
+
+    Uses Open3D's ``voxel_down_sample`` (2D points are lifted to z = 0 and back).
+    """
+    down = np.asarray(_to_o3d(cloud.points).voxel_down_sample(voxel).points)
+    return Cloud(down[:, : cloud.dim].copy())
+
+
+def o3d_normals(points: np.ndarray, k: int) -> np.ndarray:
+    """3D normals from Open3D's ``estimate_normals`` with k nearest neighbours (unoriented)."""
+    import open3d as o3d
+
+    pc = _to_o3d(points)
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(k))
+    return np.asarray(pc.normals).copy()
+
+
+def o3d_gicp_covariances(points: np.ndarray, k: int, eps: float = 1e-3) -> np.ndarray:
+    """Plane-regularised GICP covariances from Open3D's ``estimate_covariances`` (k neighbours)."""
+    import open3d as o3d
+
+    pc = _to_o3d(points)
+    pc.estimate_covariances(o3d.geometry.KDTreeSearchParamKNN(k))
+    C = np.asarray(pc.covariances)
+    _, evecs = np.linalg.eigh(C)
+    lam = np.array([eps, 1.0, 1.0])
+    return np.einsum("nij,j,nkj->nik", evecs, lam, evecs)

@@ -173,7 +173,7 @@ class Result:
         a 2-cycle between correspondence sets), ``"max_iterations"``,
         ``"too_few_correspondences"``, ``"singular_system"``.
     iterations : int
-        Iterations run, over all pyramid levels.
+        Iterations run, over all pyramid levels; -1 when a backend does not report it.
     history : tuple of IterationRecord
         Per-iteration cost, inlier count, step size and kernel scale, in order.
     n_inliers : int
@@ -216,11 +216,17 @@ class Result:
     quality : QualityVerdict
         Pass/fail against the configured quality gates, and why.
     n_source, n_target : int
-        Points used after preprocessing (finite, in range).
+        Points of the finest level, on which the diagnostics are computed (after dropping
+        invalid points, cropping, outlier removal and voxel downsampling).
     n_dropped_source, n_dropped_target : int
-        Points dropped by preprocessing (NaN/inf, exact zeros, out of range).
+        Points dropped by preprocessing (NaN/inf, exact zeros, out of range, outliers); voxel
+        downsampling is not counted as dropping.
     variant : str
         The variant that was run (after resolving ``"auto"``).
+    backend : str
+        Who ran the iterations: ``native``, ``open3d`` or ``small_gicp``.
+    extras : dict
+        Backend-specific facts (e.g. the library's own fitness), JSON-ready.
     """
 
     T_target_source: np.ndarray
@@ -246,6 +252,7 @@ class Result:
     n_dropped_source: int = 0
     n_dropped_target: int = 0
     variant: str = ""
+    backend: str = "native"
     extras: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:

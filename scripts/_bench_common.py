@@ -52,7 +52,15 @@ def environment() -> list[tuple[str, str]]:
         ("platform", f"{platform.system()} {platform.release()} {platform.machine()}"),
         ("registration", f"{reg_version} (git {_git_revision()})"),
         ("BLAS thread env", ", ".join(f"{k}={v}" for k, v in threads.items()) or "unset"),
+        ("load average at start", _load()),
     ]
+
+
+def _load() -> str:
+    try:
+        return " / ".join(f"{x:.2f}" for x in os.getloadavg()) + " (1 / 5 / 15 min; > cores means a noisy machine)"
+    except OSError:
+        return "unknown"
 
 
 # ----------------------------------------------------------------------------- timing

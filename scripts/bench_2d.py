@@ -1,7 +1,8 @@
 """2D speed benchmark of ``registration``'s ICP: time per registration, against a textbook ICP, loop overhead.
 
-Run: ``cd /work/main && .venv/bin/python scripts/bench_2d.py`` (``--quick`` for a ~10 s smoke run,
-``--help`` for the options). Nothing is written; everything is printed.
+Run: ``cd /work/main && .venv/bin/python scripts/bench_2d.py`` (about 90 s on 2 cores; ``--quick``
+for a ~10 s smoke run: 8 pairs, 3 repeats, 1 textbook repeat; ``--help`` for the options).
+Nothing is written; everything is printed.
 
 Workloads
 ---------
@@ -47,7 +48,9 @@ How to read the tables
   diagnostic association, which is counted in ``our ms`` but not in ``iters``). Target <= 2.0,
   PASS/MISS per row.
 * errors: translation (m) / rotation (deg) against the relation or the ground truth, median and
-  max over pairs. ``odom``/``init`` is the error of the initial guess, for scale.
+  max over pairs. ``init err`` is the median error of the initial guess, for scale.
+* the kd query and the textbook use the clouds as given; ours centres them first (a translation,
+  which changes neither the search cost nor the result).
 """
 
 from __future__ import annotations
@@ -302,7 +305,7 @@ def measure(cases: list[Case], repeats: int, tb_repeats: int, textbook: bool) ->
 
 # ============================================================================= the report
 def _ms(x: float) -> str:
-    return f"{x * 1e3:.2f}" if x < 10 else f"{x * 1e3:.0f}"
+    return f"{x * 1e3:.2f}" if x < 0.1 else f"{x * 1e3:.0f}"
 
 
 def _err(errs, j: int, unit_fmt: str) -> str:
@@ -320,9 +323,11 @@ def report(out: Output, results: list[tuple[str, int, dict[str, Stats]]], textbo
         for v, s in st.items():
             ours = [med(x) for x in s.ours_s]
             kdq = [med(x) for x in s.kdq_s]
-            rows_a.append([wl, v, str(n), _ms(med(ours)), _ms(pct(ours, 90)), f"{med(s.iters):.0f}",
-                           f"{min(s.iters)}-{max(s.iters)}", _err(s.err, 0, ".4f"), _err(s.err, 1, ".3f"),
-                           _err(s.init_err, 0, ".4f"), _err(s.init_err, 1, ".3f"), f"{sum(s.converged)}/{n}"])
+            init_t = med([e[0] for e in s.init_err])
+            init_r = med([e[1] for e in s.init_err])
+            rows_a.append([wl, v, str(n), _ms(med(ours)), _ms(pct(ours, 90)),
+                           f"{med(s.iters):.0f} ({min(s.iters)}-{max(s.iters)})", _err(s.err, 0, ".4f"),
+                           _err(s.err, 1, ".3f"), f"{init_t:.4f} / {init_r:.3f}", f"{sum(s.converged)}/{n}"])
             if textbook:
                 fx = [med(x) for x in s.tb_fixed_s]
                 cv = [med(x) for x in s.tb_conv_s]
@@ -338,9 +343,10 @@ def report(out: Output, results: list[tuple[str, int, dict[str, Stats]]], textbo
                            f"{med(ovh):.2f}", f"{pct(ovh, 90):.2f}", f"<= {OVERHEAD_TARGET:.1f}",
                            f"{verdict(med(ovh), OVERHEAD_TARGET)} ({med(ovh):.2f})"])
     out.table("Our ICP: registration.ICP(resolve_config(variant=v)).register, variant defaults",
-              ["workload", "variant", "pairs", "ms", "ms p90", "iters", "iters range", "err t [m] med/max",
-               "err r [deg] med/max", "init err t [m]", "init err r [deg]", "converged"], rows_a,
-              caption="ms: median over repeats per pair, then median (p90) over pairs. err: vs relations / truth.")
+              ["workload", "variant", "pairs", "ms", "ms p90", "iters (range)", "err t [m] med / max",
+               "err r [deg] med / max", "init err t / r", "converged"], rows_a,
+              caption="ms: median over repeats per pair, then median (p90) over pairs. err: vs relations / truth; "
+                      "init err: of the initial guess (odometry / identity), median, m / deg.")
     if textbook:
         out.table("Textbook brute-force O(N*M) ICP (Python loop over source points) on the same pairs",
                   ["workload", "variant", "ours ms", "tb fixed ms", "ratio fixed", "tb conv ms", "tb iters",
@@ -367,11 +373,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--init", choices=("identity", "perturbed"), default="identity",
                     help="initial guess of the synthetic pair")
     ap.add_argument("--seed", type=int, default=7, help="range-noise seed of the synthetic pair")
-    ap.add_argument("--quick", action="store_true", help="8 ACES pairs, 3 repeats (about 10 s)")
+    ap.add_argument("--quick", action="store_true",
+                    help="8 ACES pairs, 3 repeats, 1 textbook repeat (about 10 s)")
     ap.add_argument("--plain", action="store_true", help="plain-text tables even when rich is installed")
     args = ap.parse_args(argv)
     if args.quick:
         args.pairs, args.repeats = min(args.pairs, 8), min(args.repeats, 3)
+        if args.textbook_repeats is None:  # the textbook is 5-150x slower: one run is precise enough
+            args.textbook_repeats = 1
     tb_repeats = args.repeats if args.textbook_repeats is None else max(1, min(args.textbook_repeats, args.repeats))
     textbook = not args.no_textbook
 

@@ -155,12 +155,24 @@ def test_projective_sensor_not_at_origin():
     np.testing.assert_array_equal(idx, bi)
 
 
-def test_projective_full_circle_scan_starting_at_zero():
-    """A 360-degree scanner whose beam 0 points forward (angle_min = 0, bearings 0 .. 2 pi).
+def test_projective_clockwise_scan():
+    """Beams may sweep clockwise (a negative angle_increment, as some drivers publish them)."""
+    scan = _ordered_scan(np.pi / 2, -np.pi / 360, 361, drop=0.1, seed=11)
+    q = _near_scan_queries(scan, 12)
+    bd, bi = _brute_force(q, scan.points)
+    dist, idx = ProjectiveMatcher(scan, window=4).match(q, None)
+    np.testing.assert_array_equal(idx, bi)
+    np.testing.assert_allclose(dist, bd, rtol=1e-12, atol=1e-15)
 
-    Bearings in (pi, 2 pi) are valid beams of this scan; they must be matched like the others.
+
+@pytest.mark.parametrize("angle_min", [0.0, -np.pi])
+def test_projective_full_circle_scan(angle_min):
+    """A 360-degree scanner (720 beams of 0.5 deg), beam 0 forward (angle_min = 0) or backward (-pi).
+
+    With angle_min = 0 bearings in (pi, 2 pi) are valid beams of this scan; with -pi the last beam
+    sits next to beam 0 across the +-pi seam. Either way every point near the scan must be matched.
     """
-    scan = _ordered_scan(0.0, 2 * np.pi / 720, 720, drop=0.0, seed=9)
+    scan = _ordered_scan(angle_min, 2 * np.pi / 720, 720, drop=0.0, seed=9)
     q = _near_scan_queries(scan, 10)
     bd, bi = _brute_force(q, scan.points)
     dist, idx = ProjectiveMatcher(scan, window=4).match(q, None)

@@ -21,10 +21,15 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False)
 
 
+Backend = Literal["native", "open3d", "small_gicp"]
+BACKENDS: tuple[str, ...] = ("native", "open3d", "small_gicp")
+
+
 class PyramidLevel(_Strict):
     """One level of a coarse-to-fine pyramid, solved before the finer ones."""
 
     stride: int = Field(1, ge=1, le=64, description="2D scans: keep every stride-th point of both scans.")
+    voxel_size: float | None = Field(None, gt=0, description="Voxel downsampling at this level (m).")
     max_correspondence_distance: float | None = Field(
         None, gt=0, description="Distance gate at this level (m); None keeps the run's value."
     )
@@ -55,6 +60,19 @@ class ICPConfig(_Strict):
     """Every option of a registration. ``registration variants`` prints this table."""
 
     variant: Variant = Field("point_to_line", description="Error metric minimised.")
+    backend: Backend = Field(
+        "native", description="Who runs the iterations: our loop, Open3D, or small_gicp (same Result)."
+    )
+    # --- prepare (shared by every backend)
+    voxel_size: float | list[float] | None = Field(
+        None, description="Voxel downsampling (m); a list (coarse to fine) is a coarse-to-fine pyramid."
+    )
+    max_range: float | None = Field(None, gt=0, description="Drop points farther than this from the sensor (m).")
+    min_range: float = Field(0.0, ge=0, description="Drop points closer than this to the sensor (m).")
+    remove_outliers: bool = Field(False, description="Statistical outlier removal (Open3D) before registering.")
+    outlier_neighbors: int = Field(20, ge=2, le=200, description="Neighbours for statistical outlier removal.")
+    outlier_std_ratio: float = Field(2.0, gt=0, description="Std-dev multiple beyond which a point is an outlier.")
+    threads: int | None = Field(None, ge=1, le=256, description="Threads for the kd-tree and backends (None: all).")
     # --- associate
     correspondence: Literal["kdtree", "projective"] = Field(
         "kdtree", description="Nearest neighbour by kd-tree, or projective matching for ordered 2D scans."
@@ -111,6 +129,13 @@ class ICPConfig(_Strict):
     def _check(self) -> ICPConfig:
         if self.kernel == "none" and self.kernel_scale is not None:
             raise ValueError("kernel_scale is set but kernel is 'none'")
+        if isinstance(self.voxel_size, list):
+            if not self.voxel_size or any(v <= 0 for v in self.voxel_size):
+                raise ValueError("voxel_size: a list of positive sizes, coarse to fine")
+            if self.pyramid:
+                raise ValueError("give either a voxel_size list or a pyramid, not both")
+        elif self.voxel_size is not None and self.voxel_size <= 0:
+            raise ValueError("voxel_size must be > 0")
         return self
 
 

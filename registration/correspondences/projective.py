@@ -42,36 +42,33 @@ class ProjectiveMatcher:
         self.origin = np.asarray(sensor_origin, dtype=float)
         self.angle_min = float(target.angle_min)
         self.inc = float(target.angle_increment)
-        n_beams = int(target.beam_index.max()) + 1
-        # lookup table beam -> point index, padded by `window` on both sides so no clipping is needed
+        # a table over the whole circle, beam -> point index (-1: no return / outside the fov), so
+        # that bearings and the search window wrap around at +-pi for 360-degree scans
+        self.n_circle = int(np.ceil(2.0 * np.pi / self.inc - 1e-9))
+        if target.beam_index.max() >= self.n_circle:
+            raise RegistrationError("beam_index exceeds one full turn of angle_increment")
         self.window = int(window)
-        table = np.full(n_beams + 2 * self.window, -1, dtype=np.int64)
-        table[target.beam_index + self.window] = np.arange(len(target))
+        table = np.full(self.n_circle, -1, dtype=np.int64)
+        table[target.beam_index] = np.arange(len(target))
         self.table = table
-        self.n_beams = n_beams
         self.offsets = np.arange(-self.window, self.window + 1)
 
     def match(self, query: np.ndarray, max_distance: float | None) -> tuple[np.ndarray, np.ndarray]:
         """Projective match of each query point; same return convention as ``KDTreeMatcher.match``."""
         rel = query - self.origin
-        bearing = np.arctan2(rel[:, 1], rel[:, 0])
-        beam = np.rint((bearing - self.angle_min) / self.inc).astype(np.int64)
-        n = query.shape[0]
-        dist = np.full(n, np.inf)
-        idx = np.full(n, -1, dtype=np.int64)
-        inside = (beam >= 0) & (beam < self.n_beams)
-        if not inside.any():
-            return dist, idx
-        qi = np.flatnonzero(inside)
-        cand = self.table[beam[qi, None] + self.window + self.offsets[None, :]]  # (n_in, 2w+1)
+        bearing = np.mod(np.arctan2(rel[:, 1], rel[:, 0]) - self.angle_min, 2.0 * np.pi)
+        beam = np.rint(bearing / self.inc).astype(np.int64)
+        cand = self.table[(beam[:, None] + self.offsets[None, :]) % self.n_circle]  # (N, 2w+1)
         has = cand >= 0
-        diff = self.points[np.where(has, cand, 0)] - query[qi, None, :]
+        diff = self.points[np.where(has, cand, 0)] - query[:, None, :]
         d2 = np.einsum("ijk,ijk->ij", diff, diff)
         d2[~has] = np.inf
         best = np.argmin(d2, axis=1)
-        bd = np.sqrt(d2[np.arange(qi.size), best])
+        rows = np.arange(query.shape[0])
+        dist = np.sqrt(d2[rows, best])
+        idx = cand[rows, best]
         bound = np.inf if max_distance is None else float(max_distance)
-        ok = bd <= bound
-        dist[qi[ok]] = bd[ok]
-        idx[qi[ok]] = cand[np.arange(qi.size), best][ok]
+        miss = ~(dist <= bound)
+        dist[miss] = np.inf
+        idx[miss] = -1
         return dist, idx

@@ -1,5 +1,10 @@
 """The ICP loop, read top to bottom as the lesson's flowchart: associate, weight, solve, check, inspect.
 
+``ICP.register`` prepares both clouds once (drop invalid points, crop, outlier removal, centre),
+then runs each pyramid level (voxel size / stride, coarse to fine) with the configured backend
+(our loop below, or Open3D / small_gicp from ``registration.backends``), and finally computes the
+same diagnostics for every backend at the final pose.
+
 Internally both clouds are centred (target points minus the target centroid, source points minus
 the source centroid) so that rotations are linearised about the scene rather than about a far-away
 origin: clouds with UTM-like coordinates register as well as clouds near zero, and the
@@ -8,21 +13,32 @@ translation / rotation blocks of the Hessian decouple. The pose is mapped back a
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from .. import lie
 from ..config.schema import ICPConfig
 from ..correspondences import make_matcher, mutual_mask
-from ..preprocess import drop_invalid, gicp_covariances, pca_normals, scan_normals, stride
+from ..preprocess import (
+    crop_range,
+    drop_invalid,
+    gicp_covariances,
+    o3d_gicp_covariances,
+    o3d_normals,
+    pca_normals,
+    remove_statistical_outliers,
+    scan_normals,
+    stride,
+    voxel_downsample,
+)
 from ..quality import analyse_degeneracy, covariance_from_hessian, evaluate_gates
 from ..solvers import SOLVERS, Pairs, make_prior
 from ..types import Cloud, IterationRecord, RegistrationError, Result
 from ..viz.inspector import IterationState
 from ..weighting import kernel_weights, mad_scale, normal_gate, trim
 from . import criteria
-from .multiscale import build_levels
+from .multiscale import Level, build_levels
 
 _VARIANT_DIMS = {"point_to_line": (2,), "point_to_plane": (3,), "point_to_point": (2, 3), "gicp": (2, 3)}
 
@@ -35,11 +51,36 @@ def _translation(v: np.ndarray) -> np.ndarray:
 
 @dataclass
 class _Prepared:
-    """A cloud ready for the loop: centred points plus the features the variant needs."""
+    """A cleaned, centred cloud, and how many points preparation dropped."""
 
-    cloud: Cloud  # centred
+    cloud: Cloud
     centroid: np.ndarray
     n_dropped: int
+
+
+@dataclass
+class LevelOutcome:
+    """What one pyramid level's solve hands back to the loop (any backend).
+
+    Attributes
+    ----------
+    T : (d+1, d+1) array
+        Final centred pose of the level.
+    stop_reason : str
+        Why the level stopped (``icp.criteria`` names, or ``"backend_nan"`` etc.).
+    records : list of IterationRecord
+        Per-iteration history; may be empty when a backend reports none.
+    iterations : int
+        Iterations run (-1 when the backend does not report it).
+    pairs : (sel, tidx) or None
+        Correspondences at the final pose, when the backend has them (saves a search).
+    """
+
+    T: np.ndarray
+    stop_reason: str
+    records: list = field(default_factory=list)
+    iterations: int = 0
+    pairs: tuple[np.ndarray, np.ndarray] | None = None
 
 
 class ICP:
@@ -57,9 +98,30 @@ class ICP:
         self.cfg = config
         self.solver = SOLVERS[config.variant]()
         self.inspector = inspector
+        if config.backend == "native":
+            self.backend = None
+        else:
+            from ..backends import get_backend
+
+            self.backend = get_backend(config.backend)
 
     # ------------------------------------------------------------------ preparation
+    def _prepare(self, cloud: Cloud, name: str) -> _Prepared:
+        """Drop invalid points, crop by range, remove outliers, centre (once per cloud)."""
+        cfg = self.cfg
+        min_pts = lie.dof(cloud.dim)
+        cloud, n_drop = drop_invalid(cloud, name, min_pts)
+        cloud, n_crop = crop_range(cloud, cfg.min_range, cfg.max_range)
+        n_out = 0
+        if cfg.remove_outliers and len(cloud) > cfg.outlier_neighbors:
+            cloud, n_out = remove_statistical_outliers(cloud, cfg.outlier_neighbors, cfg.outlier_std_ratio)
+        if len(cloud) < min_pts:
+            raise RegistrationError(f"{name} has {len(cloud)} points after preprocessing; at least {min_pts} needed")
+        c = cloud.points.mean(axis=0)
+        return _Prepared(cloud.with_(points=cloud.points - c), c, n_drop + n_crop + n_out)
+
     def _features(self, cloud: Cloud, want_normals: bool, want_cov: bool) -> Cloud:
+        """Normals (target of point-to-line/plane, both clouds for the normal gate) and covariances."""
         cfg = self.cfg
         changes = {}
         if want_normals and cloud.normals is None:
@@ -68,27 +130,39 @@ class ICP:
                 if not cloud.ordered:
                     raise RegistrationError("normals='scan' needs an ordered scan; use normals='pca'")
                 normals, quality = scan_normals(cloud)
+            elif cloud.dim == 3 and cfg.min_linearity == 0.0:
+                normals, quality = o3d_normals(cloud.points, cfg.normal_k), None
             else:
                 normals, quality = pca_normals(cloud.points, cfg.normal_k)
             changes["normals"] = normals
-            if cfg.min_linearity > 0.0:
-                keep = quality >= cfg.min_linearity
-                cloud = cloud.with_(**changes).select(keep)
+            if cfg.min_linearity > 0.0 and quality is not None:
+                cloud = cloud.with_(**changes).select(quality >= cfg.min_linearity)
                 changes = {}
         if want_cov and cloud.covariances is None:
-            changes["covariances"] = gicp_covariances(cloud.points, cfg.normal_k)
+            if cloud.dim == 3:
+                changes["covariances"] = o3d_gicp_covariances(cloud.points, cfg.normal_k)
+            else:
+                changes["covariances"] = gicp_covariances(cloud.points, cfg.normal_k)
         return cloud.with_(**changes) if changes else cloud
 
-    def _prepare(self, cloud: Cloud, name: str, is_target: bool) -> _Prepared:
-        min_pts = lie.dof(cloud.dim)
-        cloud, n_drop = drop_invalid(cloud, name, min_pts)
-        s = self.solver
-        want_normals = (is_target and s.needs_normals) or self.cfg.normal_gate_deg is not None
-        cloud = self._features(cloud, want_normals, s.needs_covariances)
-        if len(cloud) < min_pts:
-            raise RegistrationError(f"{name} has {len(cloud)} usable points; at least {min_pts} are needed")
-        c = cloud.points.mean(axis=0)
-        return _Prepared(cloud.with_(points=cloud.points - c), c, n_drop)
+    def _level_clouds(self, src: Cloud, tgt: Cloud, level: Level, cache: dict) -> tuple[Cloud, Cloud]:
+        """The level's clouds: voxel-downsampled (features computed after), then strided."""
+        key = level.voxel_size
+        if key not in cache:
+            pair = []
+            for cloud, is_target in ((src, False), (tgt, True)):
+                c = cloud if key is None else voxel_downsample(cloud, key)
+                if len(c) < lie.dof(c.dim):
+                    raise RegistrationError(
+                        f"{'target' if is_target else 'source'} has {len(c)} points at voxel size {key}; "
+                        "use a smaller voxel_size"
+                    )
+                s = self.solver
+                want_normals = (is_target and s.needs_normals) or self.cfg.normal_gate_deg is not None
+                pair.append(self._features(c, want_normals, s.needs_covariances))
+            cache[key] = tuple(pair)
+        s_l, t_l = cache[key]
+        return stride(s_l, level.stride), stride(t_l, level.stride)
 
     # ------------------------------------------------------------------ one association
     def _associate(self, matcher, src: Cloud, tgt: Cloud, T: np.ndarray, dmax):
@@ -158,16 +232,18 @@ class ICP:
         if source.dim != target.dim:
             raise RegistrationError(f"source is {source.dim}D but target is {target.dim}D")
         d = source.dim
+        k = lie.dof(d)
         if d not in _VARIANT_DIMS[cfg.variant]:
             other = "point_to_plane" if d == 3 else "point_to_line"
-            raise RegistrationError(f"variant {cfg.variant} is for {_VARIANT_DIMS[cfg.variant][0]}D data; "
-                                    f"this is {d}D (try {other})")
+            raise RegistrationError(
+                f"variant {cfg.variant} is for {_VARIANT_DIMS[cfg.variant][0]}D data; this is {d}D (try {other})"
+            )
         T0 = np.eye(d + 1) if init is None else np.asarray(init, dtype=float)
         if T0.shape != (d + 1, d + 1) or not lie.is_rigid(T0):
             raise RegistrationError(f"init must be a rigid {d + 1}x{d + 1} transform")
 
-        src = self._prepare(source, "source", is_target=False)
-        tgt = self._prepare(target, "target", is_target=True)
+        src = self._prepare(source, "source")
+        tgt = self._prepare(target, "target")
         # centred pose: T_c = Tr(-c_t) T Tr(c_s)
         to_c = _translation(-tgt.centroid)
         from_c = _translation(src.centroid)
@@ -176,78 +252,101 @@ class ICP:
         if cfg.tikhonov > 0.0 or prior_pose is not None:
             prior_c = None if prior_pose is None else to_c @ np.asarray(prior_pose, float) @ from_c
             info = None if prior_information is None else np.asarray(prior_information, float)
-            if info is not None and info.shape != (lie.dof(d), lie.dof(d)):
-                raise RegistrationError(f"prior_information must be {lie.dof(d)}x{lie.dof(d)}")
+            if info is not None and info.shape != (k, k):
+                raise RegistrationError(f"prior_information must be {k}x{k}")
             if prior_c is not None and info is None:
                 raise RegistrationError("prior_pose needs prior_information")
             prior_add = make_prior(cfg.tikhonov, T, prior_c, info)
-        k = lie.dof(d)
         sensor_origin = -tgt.centroid  # the target sensor's origin in centred coordinates
 
         history: list[IterationRecord] = []
-        stop = criteria.MAX_ITERATIONS
-        insp = self.inspector
+        n_iter = 0
+        cache: dict = {}
+        outcome = None
+        src_l = tgt_l = matcher = None
         levels = build_levels(cfg)
         for li, level in enumerate(levels):
-            src_l = stride(src.cloud, level.stride)
-            tgt_l = stride(tgt.cloud, level.stride)
-            matcher = make_matcher(cfg.correspondence, tgt_l, cfg.projective_window, sensor_origin)
-            if insp is not None:
-                insp.on_level(li, src_l, tgt_l)
-            dmax = level.max_correspondence_distance
-            prev_cost = np.inf
-            prev_dT = None
-            stop = criteria.MAX_ITERATIONS
-            for _ in range(level.max_iterations):
-                # associate (distance gate inside the search; normal gate, mutual check, trimming)
-                src_t, sel, tidx = self._associate(matcher, src_l, tgt_l, T, dmax)
-                if sel.size < k:
-                    stop = criteria.TOO_FEW
-                    break
-                pairs = self._pairs(src_l, tgt_l, src_t, sel, tidx, T)
-                # weight (IRLS kernel; gates and trimming already removed the zero-weight pairs)
-                r = self.solver.residuals(pairs)
-                w, scale = self._weights(r)
-                wsum = float(w.sum())
-                if wsum <= 0.0:
-                    stop = criteria.TOO_FEW
-                    break
-                cost = float(w @ (r * r)) / wsum
-                # solve
-                Tcur = T
-                prior = None if prior_add is None else (lambda H, g, _T=Tcur: prior_add(H, g, _T))
-                dT = self.solver.step(pairs, w, prior)
-                if dT is None:
-                    stop = criteria.SINGULAR
-                    break
-                T = dT @ T
-                # check
-                reason, st, sr = criteria.check(dT, prev_dT, cost, prev_cost, cfg)
-                history.append(IterationRecord(li, cost, int(sel.size), st, sr, scale))
-                if insp is not None:
-                    insp.on_iteration(
-                        IterationState(li, len(history) - 1, _translation(tgt.centroid) @ T @ lie.inverse(from_c),
-                                       sel, tidx, w, r, cost, scale, st, sr)
-                    )
-                prev_cost, prev_dT = cost, dT
-                if reason is not None:
-                    stop = reason
-                    break
+            src_l, tgt_l = self._level_clouds(src.cloud, tgt.cloud, level, cache)
+            if self.inspector is not None:
+                self.inspector.on_level(li, src_l, tgt_l)
+            if self.backend is None:
+                matcher = make_matcher(cfg.correspondence, tgt_l, cfg.projective_window, sensor_origin)
+                outcome = self._run_level(li, level, matcher, src_l, tgt_l, T, prior_add, len(history),
+                                          tgt.centroid, from_c)
+            else:
+                matcher = None
+                outcome = self.backend.run_level(self, li, level, src_l, tgt_l, T)
+            T = outcome.T
+            history.extend(outcome.records)
+            n_iter = -1 if (n_iter < 0 or outcome.iterations < 0) else n_iter + outcome.iterations
 
         T_final = _translation(tgt.centroid) @ T @ lie.inverse(from_c)
-        result = self._diagnose(src.cloud, tgt.cloud, T, T_final, T0, stop, history, src, tgt, sensor_origin)
-        if insp is not None:
-            insp.on_result(result)
+        result = self._diagnose(
+            src_l, tgt_l, matcher, levels[-1], T, T_final, T0, outcome, history, n_iter, src, tgt, sensor_origin
+        )
+        if self.inspector is not None:
+            self.inspector.on_result(result)
         return result
 
-    # ------------------------------------------------------------------ inspect
-    def _diagnose(self, src: Cloud, tgt: Cloud, T, T_final, T0, stop, history, src_p, tgt_p, origin) -> Result:
-        """Quality statistics at the final pose, on the full-resolution clouds."""
+    def _run_level(self, li, level, matcher, src_l, tgt_l, T, prior_add, it0, c_t, from_c) -> LevelOutcome:
+        """Our loop at one level: associate -> weight -> solve -> check, until a criterion stops it."""
         cfg = self.cfg
-        d = src.dim
-        k = lie.dof(d)
-        matcher = make_matcher(cfg.correspondence, tgt, cfg.projective_window, origin)
-        src_t, sel, tidx = self._associate(matcher, src, tgt, T, cfg.max_correspondence_distance)
+        k = lie.dof(src_l.dim)
+        insp = self.inspector
+        dmax = level.max_correspondence_distance
+        records: list[IterationRecord] = []
+        prev_cost = np.inf
+        prev_dT = None
+        stop = criteria.MAX_ITERATIONS
+        for _ in range(level.max_iterations):
+            # associate (distance gate inside the search; normal gate, mutual check, trimming)
+            src_t, sel, tidx = self._associate(matcher, src_l, tgt_l, T, dmax)
+            if sel.size < k:
+                stop = criteria.TOO_FEW
+                break
+            pairs = self._pairs(src_l, tgt_l, src_t, sel, tidx, T)
+            # weight (IRLS kernel; gates and trimming already removed the zero-weight pairs)
+            r = self.solver.residuals(pairs)
+            w, scale = self._weights(r)
+            wsum = float(w.sum())
+            if wsum <= 0.0:
+                stop = criteria.TOO_FEW
+                break
+            cost = float(w @ (r * r)) / wsum
+            # solve
+            prior = None if prior_add is None else (lambda H, g, _T=T: prior_add(H, g, _T))
+            dT = self.solver.step(pairs, w, prior)
+            if dT is None:
+                stop = criteria.SINGULAR
+                break
+            T = dT @ T
+            # check
+            reason, st, sr = criteria.check(dT, prev_dT, cost, prev_cost, cfg)
+            records.append(IterationRecord(li, cost, int(sel.size), st, sr, scale))
+            if insp is not None:
+                T_world = _translation(c_t) @ T @ lie.inverse(from_c)
+                insp.on_iteration(
+                    IterationState(li, it0 + len(records) - 1, T_world, sel, tidx, w, r, cost, scale, st, sr)
+                )
+            prev_cost, prev_dT = cost, dT
+            if reason is not None:
+                stop = reason
+                break
+        return LevelOutcome(T, stop, records, len(records))
+
+    # ------------------------------------------------------------------ inspect
+    def _diagnose(self, src, tgt, matcher, level, T, T_final, T0, outcome, history, n_iter,
+                  src_p, tgt_p, origin) -> Result:
+        """Quality statistics at the final pose on the finest level's clouds (what was minimised)."""
+        cfg = self.cfg
+        k = lie.dof(src.dim)
+        if outcome.pairs is not None:
+            sel, tidx = outcome.pairs
+            src_t = src.points @ T[: src.dim, : src.dim].T + T[: src.dim, src.dim]
+        else:
+            if matcher is None:
+                matcher = make_matcher(cfg.correspondence, tgt, cfg.projective_window, origin)
+            src_t, sel, tidx = self._associate(matcher, src, tgt, T, level.max_correspondence_distance)
         if sel.size >= 1:
             pairs = self._pairs(src, tgt, src_t, sel, tidx, T)
             r = self.solver.residuals(pairs)
@@ -276,9 +375,9 @@ class ICP:
         )
         return Result(
             T_target_source=T_final,
-            converged=stop in criteria.CONVERGED_REASONS,
-            stop_reason=stop,
-            iterations=len(history),
+            converged=outcome.stop_reason in criteria.CONVERGED_REASONS,
+            stop_reason=outcome.stop_reason,
+            iterations=n_iter,
             history=tuple(history),
             n_inliers=n_in,
             fitness=fitness,
@@ -288,8 +387,8 @@ class ICP:
             eigenvalues=deg.eigenvalues,
             eigenvectors=deg.eigenvectors,
             condition_number=deg.condition_number,
-            degenerate_directions=deg.degenerate_directions,
             rotation_scale=deg.rotation_scale,
+            degenerate_directions=deg.degenerate_directions,
             covariance=cov,
             sigma2=sigma2,
             quality=verdict,
@@ -298,4 +397,5 @@ class ICP:
             n_dropped_source=src_p.n_dropped,
             n_dropped_target=tgt_p.n_dropped,
             variant=cfg.variant,
+            backend=cfg.backend,
         )

@@ -13,24 +13,36 @@ from dataclasses import dataclass
 @dataclass(frozen=True)
 class Level:
     stride: int
+    voxel_size: float | None
     max_correspondence_distance: float | None
     max_iterations: int
 
 
 def build_levels(cfg) -> list[Level]:
-    """Levels from ``cfg.pyramid`` followed by the full-resolution level."""
+    """Levels from ``cfg.pyramid`` (or a ``voxel_size`` list), the full-resolution level last.
+
+    With ``voxel_size = [v_0, ..., v_n]`` (coarse to fine), level i uses voxels ``v_i`` and the
+    correspondence distance ``max_correspondence_distance * v_i / v_n``: the gate grows with the
+    voxel size, so a coarse level can pull in a large initial error.
+    """
+    d_fine = cfg.max_correspondence_distance
+    if isinstance(cfg.voxel_size, list):
+        v_fine = cfg.voxel_size[-1]
+        return [
+            Level(1, v, None if d_fine is None else d_fine * v / v_fine, cfg.max_iterations)
+            for v in cfg.voxel_size
+        ]
     levels = []
     for lv in cfg.pyramid or []:
         levels.append(
             Level(
                 stride=lv.stride,
+                voxel_size=lv.voxel_size if lv.voxel_size is not None else cfg.voxel_size,
                 max_correspondence_distance=(
-                    lv.max_correspondence_distance
-                    if lv.max_correspondence_distance is not None
-                    else cfg.max_correspondence_distance
+                    lv.max_correspondence_distance if lv.max_correspondence_distance is not None else d_fine
                 ),
                 max_iterations=lv.max_iterations or cfg.max_iterations,
             )
         )
-    levels.append(Level(1, cfg.max_correspondence_distance, cfg.max_iterations))
+    levels.append(Level(1, cfg.voxel_size, d_fine, cfg.max_iterations))
     return levels
