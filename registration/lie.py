@@ -15,6 +15,8 @@ closed forms are the planar special case (Eade, *Lie Groups for 2D and 3D Transf
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = [
@@ -65,17 +67,13 @@ def exp_se2(xi: np.ndarray) -> np.ndarray:
     (3, 3) array
         Homogeneous SE(2) matrix. ``t = V(theta) @ (x, y)`` with the left Jacobian ``V``.
     """
-    x, y, th = np.asarray(xi, dtype=float)
-    c, s = np.cos(th), np.sin(th)
+    x, y, th = xi.tolist() if isinstance(xi, np.ndarray) else (float(v) for v in xi)
+    c, s = math.cos(th), math.sin(th)
     if abs(th) < _SMALL:
         a, b = 1.0 - th * th / 6.0, th / 2.0
     else:
         a, b = s / th, (1.0 - c) / th
-    T = np.eye(3)
-    T[:2, :2] = [[c, -s], [s, c]]
-    T[0, 2] = a * x - b * y
-    T[1, 2] = b * x + a * y
-    return T
+    return np.array([[c, -s, a * x - b * y], [s, c, b * x + a * y], [0.0, 0.0, 1.0]])
 
 
 def log_se2(T: np.ndarray) -> np.ndarray:
@@ -213,7 +211,10 @@ def rotation_angle(T: np.ndarray) -> float:
     T = np.asarray(T, dtype=float)
     if T.shape == (3, 3):
         return abs(float(np.arctan2(T[1, 0], T[0, 0])))
-    return float(np.arccos(np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
+    R = T[:3, :3]
+    # atan2 of (sin, cos) is accurate for tiny angles too, where arccos of the trace is not
+    s = 0.5 * math.sqrt((R[2, 1] - R[1, 2]) ** 2 + (R[0, 2] - R[2, 0]) ** 2 + (R[1, 0] - R[0, 1]) ** 2)
+    return math.atan2(s, (R[0, 0] + R[1, 1] + R[2, 2] - 1.0) / 2.0)
 
 
 def is_rigid(T: np.ndarray, atol: float = 1e-6) -> bool:

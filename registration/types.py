@@ -20,8 +20,14 @@ class RegistrationError(ValueError):
 
 
 def _frozen(a: np.ndarray | None) -> np.ndarray | None:
+    """A read-only float array. Arrays that are already read-only float64 (another Cloud's or
+    Result's fields, views of them) are shared rather than copied: nothing can write to them."""
     if a is None:
         return None
+    if isinstance(a, np.ndarray) and a.dtype == np.float64 and not a.flags.writeable:
+        base = a.base
+        if base is None or (isinstance(base, np.ndarray) and not base.flags.writeable):
+            return a
     a = np.array(a, dtype=float, copy=True)
     a.setflags(write=False)
     return a
@@ -125,8 +131,10 @@ class IterationRecord:
     level : int
         Pyramid level (0 = coarsest; a single-level run has only level 0).
     cost : float
-        Weighted cost of the minimised metric after the update, divided by the sum of weights
-        (a weighted mean squared residual, units squared).
+        Weighted cost of the minimised metric at the pose *entering* this iteration, with this
+        iteration's correspondences and weights, divided by the sum of weights (a weighted mean
+        squared residual, units squared). With exact nearest neighbours and no kernel this
+        sequence never increases (lesson, section 2).
     n_inliers : int
         Correspondences that passed the gates and trimming in this iteration.
     step_translation : float

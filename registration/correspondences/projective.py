@@ -44,6 +44,9 @@ class ProjectiveMatcher:
         self.inc = float(target.angle_increment)
         # a table over the whole circle, beam -> point index (-1: no return / outside the fov), so
         # that bearings and the search window wrap around at +-pi for 360-degree scans
+        # beams may sweep clockwise (a negative increment): count angles in the sweep's direction
+        self.sign = 1.0 if self.inc > 0 else -1.0
+        self.inc = abs(self.inc)
         self.n_circle = int(np.ceil(2.0 * np.pi / self.inc - 1e-9))
         if target.beam_index.max() >= self.n_circle:
             raise RegistrationError("beam_index exceeds one full turn of angle_increment")
@@ -56,7 +59,7 @@ class ProjectiveMatcher:
     def match(self, query: np.ndarray, max_distance: float | None) -> tuple[np.ndarray, np.ndarray]:
         """Projective match of each query point; same return convention as ``KDTreeMatcher.match``."""
         rel = query - self.origin
-        bearing = np.mod(np.arctan2(rel[:, 1], rel[:, 0]) - self.angle_min, 2.0 * np.pi)
+        bearing = np.mod(self.sign * (np.arctan2(rel[:, 1], rel[:, 0]) - self.angle_min), 2.0 * np.pi)
         beam = np.rint(bearing / self.inc).astype(np.int64)
         cand = self.table[(beam[:, None] + self.offsets[None, :]) % self.n_circle]  # (N, 2w+1)
         has = cand >= 0

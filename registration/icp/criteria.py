@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .. import lie
@@ -17,8 +19,9 @@ CONVERGED_REASONS = (STEP_SIZE, COST_CHANGE, CYCLE)
 
 def step_sizes(dT: np.ndarray) -> tuple[float, float]:
     """Translation norm (m) and rotation angle (rad) of an increment."""
-    d = dT.shape[0] - 1
-    return float(np.linalg.norm(dT[:d, d])), lie.rotation_angle(dT)
+    if dT.shape[0] == 3:
+        return math.hypot(dT[0, 2], dT[1, 2]), abs(math.atan2(dT[1, 0], dT[0, 0]))
+    return math.sqrt(dT[0, 3] ** 2 + dT[1, 3] ** 2 + dT[2, 3] ** 2), lie.rotation_angle(dT)
 
 
 def check(

@@ -315,7 +315,7 @@ class ICP:
             cost = float(w @ (r * r)) / wsum
             # solve
             prior = None if prior_add is None else (lambda H, g, _T=T: prior_add(H, g, _T))
-            dT = self.solver.step(pairs, w, prior)
+            dT = self.solver.step(pairs, w, prior, r)
             if dT is None:
                 stop = criteria.SINGULAR
                 break
@@ -352,7 +352,7 @@ class ICP:
             r = self.solver.residuals(pairs)
             w, _ = self._weights(r)
             inl = w > 0
-            H, _ = self.solver.linearize(pairs, w)
+            H, _ = self.solver.linearize(pairs, w, r)
             n_in = int(inl.sum())
             rmse = float(np.sqrt(np.mean(r[inl] ** 2))) if n_in else float("inf")
             L = float(np.sqrt(np.mean(np.sum(pairs.src[inl] ** 2, axis=1)))) if n_in else 1.0

@@ -9,7 +9,7 @@ and covariance and degeneracy read the same ``H`` for every solver.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
 from typing import Protocol
 
 import numpy as np
@@ -17,7 +17,6 @@ import numpy as np
 from .. import lie
 
 
-@dataclass(frozen=True)
 class Pairs:
     """Fixed correspondences handed to a solver, all in the (centred) target frame.
 
@@ -33,10 +32,13 @@ class Pairs:
         GICP: per-pair information matrices ``(C_q + R C_p R^T)^-1``.
     """
 
-    src: np.ndarray
-    tgt: np.ndarray
-    tgt_normals: np.ndarray | None = None
-    info: np.ndarray | None = None
+    __slots__ = ("src", "tgt", "tgt_normals", "info")
+
+    def __init__(self, src, tgt, tgt_normals=None, info=None) -> None:
+        self.src = src
+        self.tgt = tgt
+        self.tgt_normals = tgt_normals
+        self.info = info
 
 
 class Solver(Protocol):
@@ -49,10 +51,13 @@ class Solver(Protocol):
     def residuals(self, pairs: Pairs) -> np.ndarray:
         """(K,) residuals of the minimised metric (metres; Mahalanobis norm for GICP)."""
 
-    def linearize(self, pairs: Pairs, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Gauss-Newton ``(H, g)`` with ``H = J^T W J`` ((k, k)) and ``g = J^T W r`` ((k,))."""
+    def linearize(self, pairs: Pairs, w: np.ndarray, r: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Gauss-Newton ``(H, g)`` with ``H = J^T W J`` ((k, k)) and ``g = J^T W r`` ((k,)).
 
-    def step(self, pairs: Pairs, w: np.ndarray, prior) -> np.ndarray:
+        ``r``: the residuals from ``residuals(pairs)`` when the caller has them (saves a pass).
+        """
+
+    def step(self, pairs: Pairs, w: np.ndarray, prior, r: np.ndarray | None = None) -> np.ndarray:
         """The increment ``dT`` ((d+1, d+1)) to apply on the left: ``T <- dT @ T``."""
 
 
@@ -81,22 +86,52 @@ def point_jacobian(src: np.ndarray) -> np.ndarray:
     return J
 
 
+def _solve3(H: np.ndarray, g: np.ndarray) -> tuple[float, float, float] | None:
+    """``-H^-1 g`` for a well-conditioned symmetric 3x3 by Cramer's rule on Python floats (the 2D
+    hot path: a numpy call costs more than the arithmetic). None when H is near singular, so the
+    caller falls back to the eigen-decomposition."""
+    (a, b, c), (_, e, f), (_, _, i) = H.tolist()
+    g0, g1, g2 = g.tolist()
+    if not (a > 0.0 and e > 0.0 and i > 0.0):
+        return None
+    A = e * i - f * f
+    B = c * f - b * i
+    C = b * f - c * e
+    det = a * A + b * B + c * C
+    # det / (a e i) is 1 for a diagonal H and 0 for a singular one; below 1e-8 use the eigen path
+    if not det > 1e-8 * a * e * i or not math.isfinite(det):
+        return None
+    D = a * i - c * c
+    E = b * c - a * f
+    F = a * e - b * b
+    return (
+        -(A * g0 + B * g1 + C * g2) / det,
+        -(B * g0 + D * g1 + E * g2) / det,
+        -(C * g0 + E * g1 + F * g2) / det,
+    )
+
+
 def solve_increment(H: np.ndarray, g: np.ndarray, prior) -> np.ndarray | None:
-    """Solve ``(H + H_p) xi = -(g + g_p)`` and return ``exp(xi)``; None when the system is singular.
+    """Solve ``(H + H_p) xi = -(g + g_p)`` and return ``exp(xi)``; None when the system is unusable.
 
     ``prior`` is a callable ``(H, g) -> (H, g)`` adding the Tikhonov / prior-pose terms, or None.
-    A rank-deficient system (a corridor without a prior) is solved in the least-squares sense with
-    the minimum-norm increment, so weak directions receive no step instead of a random one.
+    The system is solved through one symmetric eigen-decomposition: directions whose eigenvalue
+    is below ``1e-10 * lambda_max`` (a corridor without a prior) get no step, the minimum-norm
+    least-squares solution, instead of a random one.
     """
     if prior is not None:
         H, g = prior(H, g)
-    if not (np.all(np.isfinite(H)) and np.all(np.isfinite(g))):
+    if H.shape[0] == 3:
+        xi = _solve3(H, g)
+        if xi is not None:
+            return lie.exp_se2(xi)
+    try:
+        lam, V = np.linalg.eigh(H)
+    except np.linalg.LinAlgError:
         return None
-    ev = np.linalg.eigvalsh(H)
-    if ev[-1] <= 0.0:
+    top = lam[-1]
+    if not top > 0.0 or not np.isfinite(top) or not np.all(np.isfinite(g)):
         return None
-    if ev[0] > 1e-10 * ev[-1]:
-        xi = -np.linalg.solve(H, g)
-    else:
-        xi = -np.linalg.lstsq(H, g, rcond=1e-10)[0]
+    inv = np.where(lam > 1e-10 * top, 1.0 / np.where(lam > 0.0, lam, 1.0), 0.0)
+    xi = -(V @ (inv * (V.T @ g)))
     return lie.exp(xi)

@@ -24,7 +24,7 @@ class GICP:
         e = pairs.src - pairs.tgt
         return np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", e, pairs.info, e), 0.0))
 
-    def linearize(self, pairs: Pairs, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def linearize(self, pairs: Pairs, w: np.ndarray, r: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         J = point_jacobian(pairs.src)
         e = pairs.src - pairs.tgt
         MJ = np.einsum("nij,njk->nik", pairs.info, J)
@@ -32,5 +32,5 @@ class GICP:
         g = np.einsum("n,nij,ni->j", w, MJ, e)
         return H, g
 
-    def step(self, pairs: Pairs, w: np.ndarray, prior) -> np.ndarray | None:
+    def step(self, pairs: Pairs, w: np.ndarray, prior, r: np.ndarray | None = None) -> np.ndarray | None:
         return solve_increment(*self.linearize(pairs, w), prior)

@@ -20,9 +20,14 @@ def normal_residuals(pairs: Pairs) -> np.ndarray:
 def normal_jacobian(pairs: Pairs) -> np.ndarray:
     """(K, k) rows ``[n^T, (d s / d omega)^T n]`` of the linearised residual."""
     s, n = pairs.src, pairs.tgt_normals
-    if s.shape[1] == 2:
-        return np.column_stack([n, s[:, 0] * n[:, 1] - s[:, 1] * n[:, 0]])
-    return np.column_stack([n, np.cross(s, n)])
+    k_pts, d = s.shape
+    A = np.empty((k_pts, 3 if d == 2 else 6))
+    A[:, :d] = n
+    if d == 2:
+        A[:, 2] = s[:, 0] * n[:, 1] - s[:, 1] * n[:, 0]
+    else:
+        A[:, 3:] = np.cross(s, n)
+    return A
 
 
 class PointToNormal:
@@ -37,10 +42,12 @@ class PointToNormal:
     def residuals(self, pairs: Pairs) -> np.ndarray:
         return normal_residuals(pairs)
 
-    def linearize(self, pairs: Pairs, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def linearize(self, pairs: Pairs, w: np.ndarray, r: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        if r is None:
+            r = normal_residuals(pairs)
         A = normal_jacobian(pairs)
-        Aw = A * w[:, None]
-        return Aw.T @ A, Aw.T @ normal_residuals(pairs)
+        Aw = A.T * w  # (k, K)
+        return Aw @ A, Aw @ r
 
-    def step(self, pairs: Pairs, w: np.ndarray, prior) -> np.ndarray | None:
-        return solve_increment(*self.linearize(pairs, w), prior)
+    def step(self, pairs: Pairs, w: np.ndarray, prior, r: np.ndarray | None = None) -> np.ndarray | None:
+        return solve_increment(*self.linearize(pairs, w, r), prior)

@@ -62,14 +62,22 @@ class PointToPoint:
         diff = pairs.src - pairs.tgt
         return np.sqrt(np.einsum("ij,ij->i", diff, diff))
 
-    def linearize(self, pairs: Pairs, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        J = point_jacobian(pairs.src)  # (K, d, k)
-        e = pairs.src - pairs.tgt
+    def linearize(self, pairs: Pairs, w: np.ndarray, r: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        s, e = pairs.src, pairs.src - pairs.tgt
+        if s.shape[1] == 2:
+            # closed form of sum w J^T J and sum w J^T e for J = [I, J s], J s = (-s_y, s_x)
+            W = float(w.sum())
+            ws = w @ s
+            H = np.array([[W, 0.0, -ws[1]], [0.0, W, ws[0]], [-ws[1], ws[0], float(w @ np.einsum("ij,ij->i", s, s))]])
+            we = w @ e
+            g = np.array([we[0], we[1], float(w @ (s[:, 0] * e[:, 1] - s[:, 1] * e[:, 0]))])
+            return H, g
+        J = point_jacobian(s)  # (K, d, k)
         H = np.einsum("n,nij,nik->jk", w, J, J)
         g = np.einsum("n,nij,ni->j", w, J, e)
         return H, g
 
-    def step(self, pairs: Pairs, w: np.ndarray, prior) -> np.ndarray | None:
+    def step(self, pairs: Pairs, w: np.ndarray, prior, r: np.ndarray | None = None) -> np.ndarray | None:
         if prior is None:
             return procrustes(pairs.src, pairs.tgt, w)
         # the closed form has no room for a prior: take the Gauss-Newton step of the same cost

@@ -24,4 +24,4 @@ def normal_gate(
     (K,) bool array
     """
     cos = np.abs(np.einsum("ij,ij->i", source_normals_t, target_normals))
-    return cos >= np.cos(np.deg2rad(max_angle_deg))
+    return cos >= np.cos(np.deg2rad(max_angle_deg)) - 1e-12  # cos(90 deg) is 6e-17, not 0

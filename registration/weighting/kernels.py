@@ -43,7 +43,11 @@ def mad_scale(residuals: np.ndarray, kernel: str, floor: float = 0.0) -> float:
     """
     if residuals.size == 0:
         return max(floor, 1e-12)
-    sigma = _MAD_TO_SIGMA * float(np.median(np.abs(residuals)))
+    a = np.abs(residuals)
+    m = a.size // 2
+    part = np.partition(a, [m - 1, m] if a.size % 2 == 0 else m)
+    med = part[m] if a.size % 2 else 0.5 * (part[m - 1] + part[m])
+    sigma = _MAD_TO_SIGMA * float(med)
     return max(KERNEL_TUNING[kernel] * sigma, floor, 1e-12)
 
 

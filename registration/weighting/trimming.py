@@ -31,7 +31,7 @@ def trim(candidates: np.ndarray, distances: np.ndarray, ratio: float, min_keep: 
     k_total = candidates.size
     if ratio >= 1.0 or k_total <= min_keep:
         return candidates
-    k = max(min_keep, int(np.floor(ratio * k_total)))
+    k = max(min_keep, int(np.floor(ratio * k_total + 1e-9)))  # 0.29 * 100 is 28.999...
     if k >= k_total:
         return candidates
     part = np.argpartition(distances, k - 1)[:k]
