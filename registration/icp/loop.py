@@ -298,6 +298,7 @@ class ICP:
         prev_cost = np.inf
         prev_dT = None
         stop = criteria.MAX_ITERATIONS
+        sel = tidx = None
         for _ in range(level.max_iterations):
             # associate (distance gate inside the search; normal gate, mutual check, trimming)
             src_t, sel, tidx = self._associate(matcher, src_l, tgt_l, T, dmax)
@@ -332,12 +333,19 @@ class ICP:
             if reason is not None:
                 stop = reason
                 break
-        return LevelOutcome(T, stop, records, len(records))
+        # after a step below the tolerances the last correspondences are those of the final pose
+        # up to that step: the diagnostics re-score them instead of searching again
+        keep = stop in (criteria.STEP_SIZE, criteria.CYCLE) and sel is not None
+        return LevelOutcome(T, stop, records, len(records), (sel, tidx) if keep else None)
 
     # ------------------------------------------------------------------ inspect
     def _diagnose(self, src, tgt, matcher, level, T, T_final, T0, outcome, history, n_iter,
                   src_p, tgt_p, origin) -> Result:
-        """Quality statistics at the final pose on the finest level's clouds (what was minimised)."""
+        """Quality statistics at the final pose on the finest level's clouds (what was minimised).
+
+        The correspondences are a fresh association at the final pose, or, when the loop stopped
+        on a step below the tolerances, those of its last iteration (re-scored at the final pose).
+        """
         cfg = self.cfg
         k = lie.dof(src.dim)
         if outcome.pairs is not None:
@@ -356,12 +364,13 @@ class ICP:
             n_in = int(inl.sum())
             rmse = float(np.sqrt(np.mean(r[inl] ** 2))) if n_in else float("inf")
             L = float(np.sqrt(np.mean(np.sum(pairs.src[inl] ** 2, axis=1)))) if n_in else 1.0
-            cov, sigma2 = covariance_from_hessian(H, r, w)
+            deg = analyse_degeneracy(H, L, cfg.degeneracy_threshold)
+            cov, sigma2 = covariance_from_hessian(H, r, w, (deg.eigenvalues, deg.eigenvectors))
         else:
             H = np.zeros((k, k))
             n_in, rmse, L = 0, float("inf"), 1.0
             cov, sigma2 = np.full((k, k), np.inf), float("inf")
-        deg = analyse_degeneracy(H, L, cfg.degeneracy_threshold)
+            deg = analyse_degeneracy(H, L, cfg.degeneracy_threshold)
         fitness = n_in / max(len(src), 1)
         verdict = evaluate_gates(
             cfg.quality,

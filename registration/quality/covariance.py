@@ -11,18 +11,24 @@ from __future__ import annotations
 import numpy as np
 
 
-def covariance_from_hessian(H: np.ndarray, residuals: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, float]:
+def covariance_from_hessian(
+    H: np.ndarray, residuals: np.ndarray, w: np.ndarray, eig: tuple[np.ndarray, np.ndarray] | None = None
+) -> tuple[np.ndarray, float]:
     """Return ``(covariance (k, k), sigma2)``.
 
-    A singular ``H`` (an exactly degenerate scene) is regularised by ``1e-12 * lambda_max`` so
-    the covariance stays finite but is very large along the unconstrained direction.
+    ``eig``: ``np.linalg.eigh(H)`` when the caller already has it. A singular ``H`` (an exactly
+    degenerate scene) is regularised by ``1e-12 * lambda_max`` so the covariance stays finite but
+    is very large along the unconstrained direction.
     """
     k = H.shape[0]
     wsum = float(w.sum())
     sigma2 = float(w @ residuals**2) / max(wsum - k, 1.0)
-    top = float(np.linalg.eigvalsh(H)[-1]) if np.all(np.isfinite(H)) else 0.0
+    if not np.all(np.isfinite(H)):
+        return np.full((k, k), np.inf), sigma2
+    lam, V = np.linalg.eigh(H) if eig is None else eig
+    top = float(lam[-1])
     if top <= 0.0:
         return np.full((k, k), np.inf), sigma2
-    Hr = H + 1e-12 * top * np.eye(k)
-    cov = sigma2 * np.linalg.inv(Hr)
+    lam_r = np.maximum(lam, 0.0) + 1e-12 * top
+    cov = sigma2 * (V / lam_r) @ V.T
     return 0.5 * (cov + cov.T), sigma2
