@@ -33,6 +33,14 @@ def _frozen(a: np.ndarray | None) -> np.ndarray | None:
     return a
 
 
+def _fresh(a: np.ndarray) -> np.ndarray:
+    """Mark a newly computed array (no other reference to it exists) read-only, so a Cloud can
+    take it without a defensive copy."""
+    if a.dtype == np.float64 and a.base is None:
+        a.setflags(write=False)
+    return a
+
+
 @dataclass(frozen=True, eq=False)
 class Cloud:
     """A 2D or 3D point cloud in its sensor's frame.
@@ -98,9 +106,9 @@ class Cloud:
     def select(self, idx: np.ndarray) -> Cloud:
         """Sub-cloud with the points at ``idx`` (an index array or boolean mask); keeps per-point fields."""
         return Cloud(
-            points=self.points[idx],
-            normals=None if self.normals is None else self.normals[idx],
-            covariances=None if self.covariances is None else self.covariances[idx],
+            points=_fresh(self.points[idx]),
+            normals=None if self.normals is None else _fresh(self.normals[idx]),
+            covariances=None if self.covariances is None else _fresh(self.covariances[idx]),
             ordered=self.ordered,
             beam_index=None if self.beam_index is None else self.beam_index[idx],
             angle_min=self.angle_min,

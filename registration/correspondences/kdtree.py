@@ -1,4 +1,14 @@
-"""Nearest-neighbour correspondences with a kd-tree built once per target (lesson, section 7)."""
+"""Nearest-neighbour correspondences with a kd-tree built once per target (lesson, section 7).
+
+Two indexes, chosen by dimension, from measurements on this project's machine (2 cores; lidar
+pair at 0.25 m voxels, ~6k and ~13k points, one batch query of every source point):
+
+* 3D: small_gicp's ``KdTree.batch_nearest_neighbor_search``, about 2x faster than scipy's
+  ``cKDTree.query`` (1.1 vs 2.0 ms at 6k points, 2.8 vs 5.0 ms at 13k); Open3D's ``core.nns``
+  knn sat in between (1.7 / 4.3 ms). Falls back to cKDTree when small_gicp is missing.
+* 2D: scipy's ``cKDTree`` (small_gicp and Open3D are 3D only; lifting to z = 0 costs more than
+  it saves on a few hundred points).
+"""
 
 from __future__ import annotations
 
@@ -8,19 +18,33 @@ from scipy.spatial import cKDTree
 # Below this many query points a thread pool costs more than it saves (measured on 2 cores).
 _PARALLEL_FROM = 20000
 
+try:  # optional fast 3D index
+    import small_gicp as _sg
+except ImportError:  # pragma: no cover - small_gicp is a dependency, but keep working without it
+    _sg = None
+
 
 class KDTreeMatcher:
-    """Exact Euclidean nearest neighbour in the target, via ``scipy.spatial.cKDTree``.
+    """Exact Euclidean nearest neighbour in the target.
 
     Parameters
     ----------
     target_points : (M, d) array
         Target points in the target frame. The tree is built here, once.
+    threads : int or None
+        Threads for batch queries (None: 1 below 20k query points, else all cores).
     """
 
-    def __init__(self, target_points: np.ndarray) -> None:
-        self.tree = cKDTree(target_points, balanced_tree=False, compact_nodes=False)
+    def __init__(self, target_points: np.ndarray, threads: int | None = None) -> None:
         self.n_target = int(target_points.shape[0])
+        self.threads = threads
+        self.dim = int(target_points.shape[1])
+        if self.dim == 3 and _sg is not None:
+            self.sg_tree = _sg.KdTree(np.asarray(target_points, dtype=np.float64), 1)
+            self.tree = None
+        else:
+            self.sg_tree = None
+            self.tree = cKDTree(target_points, balanced_tree=False, compact_nodes=False)
 
     def match(self, query: np.ndarray, max_distance: float | None) -> tuple[np.ndarray, np.ndarray]:
         """Nearest target point of each query point.
@@ -30,8 +54,7 @@ class KDTreeMatcher:
         query : (N, d) array
             Source points already transformed into the target frame.
         max_distance : float or None
-            Distance gate (same units as the points). Pairs farther than this are not returned;
-            passing it to the tree as ``distance_upper_bound`` also prunes the search.
+            Distance gate (same units as the points). Pairs farther than this are not returned.
 
         Returns
         -------
@@ -40,8 +63,19 @@ class KDTreeMatcher:
         idx : (N,) int array
             Target index of the match, ``-1`` where there is none.
         """
+        n = query.shape[0]
+        threads = self.threads or (-1 if n >= _PARALLEL_FROM else 1)
+        if self.sg_tree is not None:
+            nt = threads if threads > 0 else 2
+            idx, d2 = self.sg_tree.batch_nearest_neighbor_search(query, nt)
+            idx = np.asarray(idx, dtype=np.int64)
+            dist = np.sqrt(np.asarray(d2, dtype=np.float64))
+            if max_distance is not None:
+                far = ~(dist <= max_distance)
+                dist[far] = np.inf
+                idx[far] = -1
+            return dist, idx
         bound = np.inf if max_distance is None else float(max_distance)
-        workers = -1 if query.shape[0] >= _PARALLEL_FROM else 1
-        dist, idx = self.tree.query(query, k=1, distance_upper_bound=bound, workers=workers)
+        dist, idx = self.tree.query(query, k=1, distance_upper_bound=bound, workers=threads)
         idx = np.where(idx >= self.n_target, -1, idx)
         return dist, idx

@@ -21,6 +21,7 @@ from .. import lie
 from ..config.schema import ICPConfig
 from ..correspondences import make_matcher, mutual_mask
 from ..preprocess import (
+    centroid,
     crop_range,
     drop_invalid,
     gicp_covariances,
@@ -117,8 +118,10 @@ class ICP:
             cloud, n_out = remove_statistical_outliers(cloud, cfg.outlier_neighbors, cfg.outlier_std_ratio)
         if len(cloud) < min_pts:
             raise RegistrationError(f"{name} has {len(cloud)} points after preprocessing; at least {min_pts} needed")
-        c = cloud.points.mean(axis=0)
-        return _Prepared(cloud.with_(points=cloud.points - c), c, n_drop + n_crop + n_out)
+        c = centroid(cloud.points)
+        centred = cloud.points - c
+        centred.setflags(write=False)  # fresh array: the Cloud takes it without a copy
+        return _Prepared(cloud.with_(points=centred), c, n_drop + n_crop + n_out)
 
     def _features(self, cloud: Cloud, want_normals: bool, want_cov: bool) -> Cloud:
         """Normals (target of point-to-line/plane, both clouds for the normal gate) and covariances."""
