@@ -121,7 +121,7 @@ class ICPConfig(_Strict):
     )
     # --- inspect
     degeneracy_threshold: float = Field(
-        1e-3, gt=0, lt=1, description="Relative eigenvalue under which a direction counts as degenerate."
+        1e-2, gt=0, lt=1, description="Relative (scaled) eigenvalue under which a direction counts as degenerate."
     )
     quality: QualityGates = Field(default_factory=QualityGates)
 
