@@ -32,7 +32,8 @@ def align(
         Points in their own frames, d = 2 or 3, metres. NaN/inf rows and exact zeros are dropped
         (counted in the result).
     variant : str, optional
-        ``point_to_point``, ``point_to_line`` (2D), ``point_to_plane`` (3D) or ``gicp``. Defaults to
+        ``point_to_point``, ``point_to_line`` (2D), ``point_to_plane`` (3D), ``gicp``, or ``auto``
+        (``registration.choose.choose_variant``: the lesson's flowchart on the data). Defaults to
         the config's variant, else ``point_to_line``. Naming only the variant gives its recommended
         configuration (``config.schema.VARIANT_DEFAULTS``).
     init : (d+1, d+1) array, optional
@@ -60,9 +61,16 @@ def align(
     RegistrationError
         For unusable input or configuration, with a one-line message.
     """
-    cfg = resolve_config(variant=variant, config=config, **overrides)
     src = as_cloud(source, "source")
     tgt = as_cloud(target, "target")
+    if variant == "auto" or overrides.get("variant") == "auto":
+        from .choose import choose_variant
+
+        overrides.pop("variant", None)
+        choice = choose_variant(src, tgt)
+        variant = choice.variant
+        overrides = {**choice.overrides, **overrides}
+    cfg = resolve_config(variant=variant, config=config, **overrides)
     return ICP(cfg, inspector=inspector).register(
         src, tgt, init=init, prior_pose=prior_pose, prior_information=prior_information
     )

@@ -67,6 +67,22 @@ def _parse_init(spec: str | None, dim: int) -> np.ndarray | None:
     return T
 
 
+def _flag_overrides(max_distance=None, backend=None, voxel=None) -> dict:
+    """Command-line flags as config overrides (they win over the YAML file)."""
+    out: dict = {}
+    if max_distance is not None:
+        out["max_correspondence_distance"] = max_distance
+    if backend is not None:
+        out["backend"] = backend
+    if voxel is not None:
+        try:
+            sizes = [float(v) for v in voxel.split(",")]
+        except ValueError:
+            _fail(f"--voxel {voxel!r}: a number or a comma-separated list of numbers")
+        out["voxel_size"] = sizes[0] if len(sizes) == 1 else sizes
+    return out
+
+
 def _exit_code(result) -> int:
     if not result.converged:
         return EXIT_NOT_CONVERGED
@@ -108,12 +124,17 @@ def _summary(result) -> str:
 def align(
     source: Annotated[str, typer.Argument(help="Source file (moved onto the target); log.clf.bz2#N for a scan.")],
     target: Annotated[str, typer.Argument(help="Target file.")],
-    variant: Annotated[str | None, typer.Option(help="point_to_point | point_to_line | point_to_plane | gicp")] = None,
+    variant: Annotated[str | None, typer.Option(help="point_to_point | point_to_line | point_to_plane | gicp | "
+                                                     "auto")] = None,
     config: Annotated[str | None, typer.Option(help="YAML preset (a path, or a name in configs/).")] = None,
     init: Annotated[str | None, typer.Option(help="Initial T_target_source: matrix file, x,y,yaw or "
                                                   "x,y,z,roll,pitch,yaw (m, rad).")] = None,
+    backend: Annotated[str | None, typer.Option(help="native | open3d | small_gicp")] = None,
+    voxel: Annotated[str | None, typer.Option(help="Voxel size (m), or a coarse-to-fine list: 1.0,0.5,0.25")] = None,
     max_distance: Annotated[float | None, typer.Option(help="Correspondence distance gate (m).")] = None,
     output: Annotated[Path | None, typer.Option(help="Write every Result field + config as JSON.")] = None,
+    save_aligned: Annotated[Path | None, typer.Option(help="Write the source transformed into the target "
+                                                           "frame (.npy, .xyz/.txt/.csv, .pcd, .ply).")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable summary on stdout.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing; use the exit code.")] = False,
 ) -> None:
@@ -130,7 +151,14 @@ def align(
         if src.dim != tgt.dim:
             _fail(f"{source} is {src.dim}D but {target} is {tgt.dim}D")
         T0 = _parse_init(init, src.dim)
-        overrides = {} if max_distance is None else {"max_correspondence_distance": max_distance}
+        overrides = _flag_overrides(max_distance=max_distance, backend=backend, voxel=voxel)
+        choice = None
+        if variant == "auto":
+            from .choose import choose_variant
+
+            choice = choose_variant(src, tgt)
+            variant = choice.variant
+            overrides = {**choice.overrides, **overrides}
         cfg = resolve_config(variant=variant, config=config, **overrides)
     except RegistrationError as exc:
         _fail(str(exc))
@@ -138,8 +166,19 @@ def align(
         result = do_align(src, tgt, init=T0, config=cfg)
     except RegistrationError as exc:
         _fail(f"{source} onto {target}: {exc}")
+    if save_aligned is not None:
+        from . import lie
+        from .io import save_cloud
+        from .types import Cloud
+
+        try:
+            save_cloud(save_aligned, Cloud(lie.transform_points(result.T_target_source, src.points)))
+        except RegistrationError as exc:
+            _fail(str(exc))
     payload = result.to_dict()
     payload["config"] = cfg.model_dump()
+    if choice is not None:
+        payload["choice"] = choice.as_dict()
     payload["versions"] = {"registration": __version__, "numpy": np.__version__, "python": sys.version.split()[0]}
     if output is not None:
         write_atomic(output, json.dumps(payload, indent=1))
@@ -148,6 +187,30 @@ def align(
     elif not quiet:
         typer.echo(_summary(result))
     raise typer.Exit(_exit_code(result))
+
+
+@app.command()
+def choose(
+    source: Annotated[str, typer.Argument(help="Source file.")],
+    target: Annotated[str, typer.Argument(help="Target file.")],
+    as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
+) -> None:
+    """Choose the variant for a pair (the lesson's flowchart) and print the evidence."""
+    from .choose import choose_variant
+    from .io import load_cloud
+    from .types import RegistrationError
+
+    try:
+        src, tgt = load_cloud(source), load_cloud(target)
+        if src.dim != tgt.dim:
+            _fail(f"{source} is {src.dim}D but {target} is {tgt.dim}D")
+        c = choose_variant(src, tgt)
+    except RegistrationError as exc:
+        _fail(str(exc))
+    if as_json:
+        typer.echo(json.dumps(c.as_dict()))
+    else:
+        typer.echo(f"variant: {c.variant} {c.overrides or ''}\nwhy: {c.reason}")
 
 
 @app.command()

@@ -130,3 +130,20 @@ def test_one_plane_is_degenerate_in_three_in_plane_directions():
         proj = np.linalg.norm(D[:, [0, 1, 5]], axis=1)
         assert np.all(proj > 0.99), (variant, D)
         assert not r.quality.passed
+
+
+@pytest.fixture(scope="module")
+def sim_pair():
+    from registration.simulate import lidar_pair
+
+    return lidar_pair(seed=1, beams=32, cols=900)
+
+
+def test_simulated_scan_pair_kdtree_and_spherical_projective(sim_pair):
+    """A simulated 32-beam scan pair (exact ground truth): kd-tree and range-image correspondences."""
+    src, tgt, T_gt = sim_pair
+    for kw in (dict(), dict(correspondence="projective", projective_rows=32, projective_cols=900)):
+        r = reg.align(src, tgt, config="point_to_plane", **kw)
+        et, er = pose_errors(r.T_target_source, T_gt)
+        assert et < 0.01 and er < 0.05, (kw, et, er)
+        assert r.converged and r.quality.passed

@@ -75,11 +75,14 @@ class ICPConfig(_Strict):
     threads: int | None = Field(None, ge=1, le=256, description="Threads for the kd-tree and backends (None: all).")
     # --- associate
     correspondence: Literal["kdtree", "projective"] = Field(
-        "kdtree", description="Nearest neighbour by kd-tree, or projective matching for ordered 2D scans."
+        "kdtree", description="Nearest neighbour by kd-tree, or projective matching (ordered 2D scans; 3D range image)."
     )
     projective_window: int = Field(
         4, ge=0, le=100, description="Projective matching: beams searched either side of the projected beam."
     )
+    projective_rows: int = Field(64, ge=1, le=4096, description="3D projective: range-image rows (beams).")
+    projective_cols: int = Field(1024, ge=8, le=65536, description="3D projective: range-image azimuth bins.")
+    projective_row_window: int = Field(1, ge=0, le=32, description="3D projective: rows searched either side.")
     max_correspondence_distance: float | None = Field(
         0.5, gt=0, description="Distance gate (m): pairs farther apart are rejected. None: no gate."
     )

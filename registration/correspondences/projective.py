@@ -75,3 +75,79 @@ class ProjectiveMatcher:
         dist[miss] = np.inf
         idx[miss] = -1
         return dist, idx
+
+
+class SphericalProjectiveMatcher:
+    """Projective correspondences for a spinning 3D LiDAR's scan by spherical projection.
+
+    The target points are binned into a range image (``rows`` elevation bins spanning the
+    target's elevation range, ``cols`` azimuth bins over 360 deg); each pixel keeps its nearest
+    return. A query point is projected the same way and matched to the nearest target point in a
+    ``(2 row_window + 1) x (2 window + 1)`` pixel neighbourhood (azimuth wraps around): O(N) per
+    iteration, no tree (lesson, section 7; as in range-image odometry, e.g. Behley & Stachniss,
+    *Efficient surfel-based SLAM using 3D laser range data in urban environments*, RSS 2018).
+
+    Parameters
+    ----------
+    target : Cloud
+        3D points in the target frame.
+    rows, cols : int
+        Range-image size (e.g. the number of beams, and 1024 or 2048 azimuth bins).
+    window, row_window : int
+        Pixels searched either side in azimuth and in elevation.
+    sensor_origin : (3,) array
+        Where the target sensor sits in the coordinates of ``target.points``.
+    """
+
+    def __init__(self, target: Cloud, rows: int = 64, cols: int = 1024, window: int = 2, row_window: int = 1,
+                 sensor_origin=(0.0, 0.0, 0.0)) -> None:
+        if target.dim != 3:
+            raise RegistrationError("spherical projective matching needs a 3D target")
+        self.points = np.asarray(target.points)
+        self.origin = np.asarray(sensor_origin, dtype=float)
+        self.rows, self.cols = int(rows), int(cols)
+        rel = self.points - self.origin
+        rng = np.linalg.norm(rel, axis=1)
+        el = np.arcsin(np.clip(rel[:, 2] / np.maximum(rng, 1e-12), -1.0, 1.0))
+        self.el_min = float(el.min())
+        span = float(el.max()) - self.el_min
+        self.el_scale = self.rows / (span if span > 0 else 1.0) * (1.0 - 1e-9)
+        r, c = self._pixels(rel, rng)
+        # nearest return per pixel: sort by (pixel, range) and keep the first of each pixel
+        pix = r * self.cols + c
+        order = np.lexsort((rng, pix))
+        first = np.r_[True, pix[order][1:] != pix[order][:-1]]
+        table = np.full(self.rows * self.cols, -1, dtype=np.int64)
+        table[pix[order][first]] = order[first]
+        self.table = table.reshape(self.rows, self.cols)
+        dr, dc = np.meshgrid(np.arange(-row_window, row_window + 1), np.arange(-window, window + 1), indexing="ij")
+        self.dr, self.dc = dr.ravel(), dc.ravel()
+
+    def _pixels(self, rel: np.ndarray, rng: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        el = np.arcsin(np.clip(rel[:, 2] / np.maximum(rng, 1e-12), -1.0, 1.0))
+        az = np.arctan2(rel[:, 1], rel[:, 0])
+        r = np.floor((el - self.el_min) * self.el_scale).astype(np.int64)
+        c = np.floor((az + np.pi) / (2.0 * np.pi) * self.cols).astype(np.int64) % self.cols
+        return r, c
+
+    def match(self, query: np.ndarray, max_distance: float | None) -> tuple[np.ndarray, np.ndarray]:
+        """Projective match of each query point; same return convention as ``KDTreeMatcher.match``."""
+        rel = query - self.origin
+        r, c = self._pixels(rel, np.linalg.norm(rel, axis=1))
+        rr = r[:, None] + self.dr[None, :]
+        inside = (rr >= 0) & (rr < self.rows)
+        cand = self.table[np.clip(rr, 0, self.rows - 1), (c[:, None] + self.dc[None, :]) % self.cols]
+        cand = np.where(inside, cand, -1)
+        has = cand >= 0
+        diff = self.points[np.where(has, cand, 0)] - query[:, None, :]
+        d2 = np.einsum("ijk,ijk->ij", diff, diff)
+        d2[~has] = np.inf
+        best = np.argmin(d2, axis=1)
+        rows_ = np.arange(query.shape[0])
+        dist = np.sqrt(d2[rows_, best])
+        idx = cand[rows_, best]
+        bound = np.inf if max_distance is None else float(max_distance)
+        miss = ~(dist <= bound)
+        dist[miss] = np.inf
+        idx[miss] = -1
+        return dist, idx

@@ -273,7 +273,7 @@ class ICP:
             if self.inspector is not None:
                 self.inspector.on_level(li, src_l, tgt_l)
             if self.backend is None:
-                matcher = make_matcher(cfg.correspondence, tgt_l, cfg.projective_window, sensor_origin)
+                matcher = make_matcher(cfg.correspondence, tgt_l, cfg.projective_window, sensor_origin, cfg)
                 outcome = self._run_level(li, level, matcher, src_l, tgt_l, T, prior_add, len(history),
                                           tgt.centroid, from_c)
             else:
@@ -356,7 +356,7 @@ class ICP:
             src_t = src.points @ T[: src.dim, : src.dim].T + T[: src.dim, src.dim]
         else:
             if matcher is None:
-                matcher = make_matcher(cfg.correspondence, tgt, cfg.projective_window, origin)
+                matcher = make_matcher(cfg.correspondence, tgt, cfg.projective_window, origin, cfg)
             src_t, sel, tidx = self._associate(matcher, src, tgt, T, level.max_correspondence_distance)
         if sel.size >= 1:
             pairs = self._pairs(src, tgt, src_t, sel, tidx, T)
