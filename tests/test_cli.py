@@ -144,3 +144,55 @@ def test_corrupt_log_is_a_clean_error(tmp_path):
     bad = tmp_path / "broken.clf.bz2"
     bad.write_bytes(Path(__file__).read_bytes()[:100])
     assert_clean_error(run("align", f"{bad}#0", f"{bad}#1"), 2, "broken.clf.bz2")
+
+
+def test_flags_win_over_yaml_which_wins_over_defaults(tmp_path):
+    ref = room_2d()
+    np.save(tmp_path / "t.npy", ref)
+    (tmp_path / "c.yaml").write_text("variant: point_to_line\nmax_iterations: 33\nmax_correspondence_distance: 0.2\n")
+    p = run("align", tmp_path / "t.npy", tmp_path / "t.npy", "--config", tmp_path / "c.yaml", "--max-distance", "0.7",
+            "--json")
+    assert p.returncode == 0, p.stderr
+    cfg = json.loads(p.stdout)["config"]
+    assert cfg["max_iterations"] == 33  # from the YAML
+    assert cfg["max_correspondence_distance"] == 0.7  # the flag wins
+    assert cfg["translation_tolerance"] == 1e-4  # the schema default
+
+
+def test_choose_and_auto(tmp_path, data_dir):
+    b0, b4 = data_dir / "bunny-pcl" / "bun0.pcd", data_dir / "bunny-pcl" / "bun4.pcd"
+    p = run("choose", b0, b4, "--json")
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    assert doc["variant"] == "point_to_plane" and doc["dim"] == 3 and "planar" in doc["reason"]
+    rng = np.random.default_rng(0)
+    np.save(tmp_path / "blob.npy", rng.normal(size=(400, 2)))
+    p = run("choose", tmp_path / "blob.npy", tmp_path / "blob.npy")
+    assert "point_to_point" in p.stdout
+    p = run("align", b0, b4, "--variant", "auto", "--json")
+    doc = json.loads(p.stdout)
+    assert doc["variant"] == "point_to_plane" and doc["choice"]["variant"] == "point_to_plane"
+
+
+def test_save_aligned_writes_the_transformed_source(tmp_path):
+    ref = room_2d()
+    T = lie.from_xytheta(0.1, -0.05, 0.03)
+    np.save(tmp_path / "t.npy", ref)
+    np.save(tmp_path / "s.npy", lie.transform_points(lie.inverse(T), ref))
+    p = run("align", tmp_path / "s.npy", tmp_path / "t.npy", "--save-aligned", tmp_path / "aligned.npy", "--quiet")
+    assert p.returncode == 0, p.stderr
+    aligned = np.load(tmp_path / "aligned.npy")
+    assert np.abs(aligned - ref).max() < 1e-3
+
+
+def test_3d_file_pair_with_voxel_pyramid_flag(data_dir, tmp_path):
+    d = data_dir / "lidar-pair"
+    out = tmp_path / "r.json"
+    p = run("align", d / "source.ply", d / "target.ply", "--variant", "point_to_plane", "--voxel", "1.0,0.5,0.25",
+            "--output", out, "--quiet")
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(out.read_text())
+    E = lie.inverse(np.loadtxt(d / "T_target_source.txt")) @ np.array(doc["T_target_source"])
+    assert np.linalg.norm(E[:3, 3]) < 0.05 and np.degrees(lie.rotation_angle(E)) < 0.5
+    assert doc["config"]["voxel_size"] == [1.0, 0.5, 0.25]
+    assert doc["n_dropped_source"] >= 5107
