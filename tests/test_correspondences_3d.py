@@ -37,10 +37,9 @@ def test_spherical_projective_finds_the_surface_neighbour():
     rng = np.random.default_rng(1)
     q = tgt + rng.normal(0, 0.02, tgt.shape)
     d, i = m.match(q, 0.5)
-    # pixels are binned from the elevation extent, not the exact beam angles, so a few pixels hold
-    # two returns and keep the nearer: most, not all, queries get their own point back
-    assert np.mean(i == np.arange(len(tgt))) > 0.8
-    assert np.mean(d < 0.1) > 0.95
+    # evenly spaced beams fall on row centres: every return has its own pixel
+    assert np.unique(m.table[m.table >= 0]).size == len(tgt)
+    assert np.mean(i == np.arange(len(tgt))) > 0.95
     assert np.all(d[i >= 0] <= 0.5)
     # and it never reports a pair farther than brute force's nearest by more than the window allows
     bd, _ = _brute(q[:300], tgt)

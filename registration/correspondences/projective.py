@@ -111,7 +111,8 @@ class SphericalProjectiveMatcher:
         el = np.arcsin(np.clip(rel[:, 2] / np.maximum(rng, 1e-12), -1.0, 1.0))
         self.el_min = float(el.min())
         span = float(el.max()) - self.el_min
-        self.el_scale = self.rows / (span if span > 0 else 1.0) * (1.0 - 1e-9)
+        # rows at the beams: evenly spaced beams from the lowest to the highest fall on row centres
+        self.el_scale = (self.rows - 1) / (span if span > 0 else 1.0)
         r, c = self._pixels(rel, rng)
         # nearest return per pixel: sort by (pixel, range) and keep the first of each pixel
         pix = r * self.cols + c
@@ -126,8 +127,8 @@ class SphericalProjectiveMatcher:
     def _pixels(self, rel: np.ndarray, rng: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         el = np.arcsin(np.clip(rel[:, 2] / np.maximum(rng, 1e-12), -1.0, 1.0))
         az = np.arctan2(rel[:, 1], rel[:, 0])
-        r = np.floor((el - self.el_min) * self.el_scale).astype(np.int64)
-        c = np.floor((az + np.pi) / (2.0 * np.pi) * self.cols).astype(np.int64) % self.cols
+        r = np.rint((el - self.el_min) * self.el_scale).astype(np.int64)
+        c = np.rint((az + np.pi) / (2.0 * np.pi) * self.cols).astype(np.int64) % self.cols
         return r, c
 
     def match(self, query: np.ndarray, max_distance: float | None) -> tuple[np.ndarray, np.ndarray]:
