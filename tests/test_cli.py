@@ -196,3 +196,26 @@ def test_3d_file_pair_with_voxel_pyramid_flag(data_dir, tmp_path):
     assert np.linalg.norm(E[:3, 3]) < 0.05 and np.degrees(lie.rotation_angle(E)) < 0.5
     assert doc["config"]["voxel_size"] == [1.0, 0.5, 0.25]
     assert doc["n_dropped_source"] >= 5107
+
+
+def test_ranges_csv_scans_with_an_angle_spec(tmp_path, data_dir):
+    scans = read_carmen(data_dir / "carmen-2d" / "aces.clf.bz2")
+    f = tmp_path / "scans.csv"
+    rows = [",".join(f"{x:.2f}" for x in scans[i].ranges) for i in (100, 101)]
+    f.write_text("# ranges angle_min_deg=-90 angle_increment_deg=1 max_range=50\n" + "\n".join(rows) + "\n")
+    p = run("align", f"{f}#1", f"{f}#0", "--json")
+    assert p.returncode in (0, 4), p.stderr
+    via_log = run("align", f"{data_dir / 'carmen-2d' / 'aces.clf.bz2'}#101", f"{data_dir / 'carmen-2d' / 'aces.clf.bz2'}#100",
+                  "--json")
+    a, b = json.loads(p.stdout), json.loads(via_log.stdout)
+    assert np.allclose(a["T_target_source"], b["T_target_source"], atol=1e-6)
+    assert_clean_error(run("align", f, f"{f}#0"), 2, "pick one")
+    (tmp_path / "bad.csv").write_text("# ranges angle_min_deg=-90\n1,2,3\n")
+    assert_clean_error(run("align", f"{tmp_path / 'bad.csv'}#0", f"{f}#0"), 2, "angle_increment")
+
+
+def test_output_file_has_ordinary_permissions(tmp_path):
+    np.save(tmp_path / "t.npy", room_2d())
+    out = tmp_path / "r.json"
+    run("align", tmp_path / "t.npy", tmp_path / "t.npy", "--output", out, "--quiet")
+    assert out.stat().st_mode & 0o044  # readable by group/others under the usual umask

@@ -28,6 +28,7 @@ import numpy as np
 
 from ..types import Cloud, RegistrationError
 from . import formats3d
+from .ranges_csv import is_ranges_csv, read_ranges_csv
 from .scans2d import read_carmen, scan_to_cloud
 
 _TEXT = (".txt", ".xyz", ".csv")
@@ -104,8 +105,14 @@ def load_cloud(spec: str | os.PathLike, max_range: float = 50.0) -> Cloud:
         if not -len(scans) <= i < len(scans):
             raise RegistrationError(f"{spec}: scan {i} out of range (the log has {len(scans)})")
         return scan_to_cloud(scans[i], max_range=max_range)
+    if p.suffix.lower() == ".csv" and is_ranges_csv(p):
+        try:
+            row = None if sel is None else int(sel)
+        except ValueError:
+            raise RegistrationError(f"{spec}: bad scan selector {sel!r} (use #ROW)") from None
+        return read_ranges_csv(p, row)
     if sel is not None:
-        raise RegistrationError(f"{spec}: '#' selectors only apply to .clf logs")
+        raise RegistrationError(f"{spec}: '#' selectors only apply to .clf logs and ranges .csv files")
     if p.stat().st_size == 0:
         raise RegistrationError(f"{path}: empty file")
     suffix, wrapper = _suffixes(p)
@@ -179,6 +186,9 @@ def write_atomic(path: str | os.PathLike, data: bytes | str) -> None:
     target.parent.mkdir(parents=True, exist_ok=True)
     mode = "wb" if isinstance(data, bytes) else "w"
     fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual permissions
     try:
         with os.fdopen(fd, mode) as fh:
             fh.write(data)

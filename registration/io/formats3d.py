@@ -223,12 +223,11 @@ def _header_lines(data: bytes, name: str, what: str):
             if size - pos > _MAX_HEADER_LINE:
                 raise _fail(name, f"{what} header line too long: not a {what} file?")
             end = size
-        raw = data[pos:end]
-        try:
-            text = raw.decode("ascii")
-        except UnicodeDecodeError:
-            raise _fail(name, f"{what} header holds non-text bytes before its end: not a {what} file?") from None
-        yield text.split(), pos, min(end + 1, size)
+        text = data[pos:end].decode("ascii", errors="replace")
+        tokens = text.split()
+        if "\ufffd" in text and not (tokens and tokens[0].startswith(("#", "comment", "obj_info"))):
+            raise _fail(name, f"{what} header holds non-text bytes before its end: not a {what} file?")
+        yield tokens, pos, min(end + 1, size)
         pos = end + 1
 
 
@@ -608,6 +607,102 @@ def read_kitti_bin(data: bytes, name: str) -> Cloud:
     return _make_cloud(name, [arr[:, 0], arr[:, 1], arr[:, 2]], None)
 
 
+_LAZ_MAX_RATIO = 20_000  # lazrs packs identical points ~2,900:1; more than this is a corrupt count
+
+
+def _check_las_header(data: bytes, name: str) -> None:
+    """Check the LAS public header block against the file size before laspy reads it.
+
+    laspy trusts the header's counts: a corrupt VLR count makes it loop for minutes, a corrupt
+    point count makes it allocate gigabytes. The layout (LAS 1.0-1.4, ASPRS): ``LASF``; version at
+    24-25; header size (u16) at 94; offset to point data (u32) at 96; VLR count (u32) at 100;
+    point format (u8, bit 7 = LAZ) at 104; record length (u16) at 105; point count (u32) at 107,
+    in 1.4 (u64) at 247; 1.4 EVLR start (u64) at 235 and count (u32) at 243.
+    """
+    if not data.startswith(b"LASF"):
+        raise _fail(name, "not a LAS/LAZ file (no LASF signature)")
+    if len(data) < 227:
+        raise _fail(name, f"not a LAS/LAZ file: {len(data)} bytes, shorter than a LAS header")
+    major, minor = data[24], data[25]
+    hsize, offset, nvlr = struct.unpack_from("<HII", data, 94)
+    fmt, reclen, count = struct.unpack_from("<BHI", data, 104)
+    if major != 1 or minor > 4:
+        raise _fail(name, f"unsupported or corrupt LAS version {major}.{minor}")
+    if minor >= 4:
+        if len(data) < 375:
+            raise _fail(name, "truncated LAS 1.4 header")
+        evlr_start, n_evlr, count14 = struct.unpack_from("<QIQ", data, 235)
+        count = count or count14
+        if n_evlr and (evlr_start < offset or evlr_start + 60 * n_evlr > len(data)):
+            raise _fail(name, f"corrupt LAS header: {n_evlr} extended VLRs do not fit in the file")
+    if not 227 <= hsize <= offset <= len(data):
+        raise _fail(name, f"corrupt LAS header: header size {hsize}, point data at {offset}, file {len(data)} bytes")
+    if 54 * nvlr > offset - hsize:
+        raise _fail(name, f"corrupt LAS header: {nvlr} VLRs do not fit before the point data")
+    if (fmt & 0x3F) > 10 or reclen == 0:
+        raise _fail(name, f"corrupt LAS header: point format {fmt & 0x3F}, record length {reclen}")
+    end = len(data)  # end of the point data: the waveform packets (1.3+) or the EVLRs (1.4) follow it
+    if minor >= 3:
+        (waveform_start,) = struct.unpack_from("<Q", data, 227) if len(data) >= 235 else (0,)
+        if offset <= waveform_start < end:
+            end = waveform_start
+    if minor >= 4 and n_evlr and evlr_start < end:
+        end = evlr_start
+    stored = end - offset
+    if fmt & 0xC0:  # LAZ
+        if count * reclen > _LAZ_MAX_RATIO * stored + 65536:
+            raise _fail(name, f"corrupt or truncated LAZ: {count} points cannot fit in {stored} bytes")
+        _check_laszip_vlr(data, name, hsize, offset, nvlr, count, reclen)
+    elif count * reclen > stored:
+        raise _fail(name, f"truncated LAS: {stored} bytes of point data, {count} points x {reclen} bytes declared")
+    elif stored - count * reclen >= reclen:
+        raise _fail(name, f"LAS holds {stored // reclen} point records, its header declares {count}")
+
+
+# LASzip item types -> record bytes (None: any): BYTE, SHORT, INT, LONG, FLOAT, DOUBLE, POINT10,
+# GPSTIME11, RGB12, WAVEPACKET13, POINT14, RGB14, RGBNIR14, WAVEPACKET14, BYTE14
+_LASZIP_ITEM_SIZES = {0: None, 1: None, 2: None, 3: None, 4: None, 5: None, 6: 20, 7: 8, 8: 6, 9: 29, 10: 30,
+                      11: 6, 12: 8, 13: 29, 14: None}
+
+
+def _check_laszip_vlr(data: bytes, name: str, hsize: int, offset: int, nvlr: int, count: int, reclen: int) -> None:
+    """Check the LASzip VLR's chunk size and the chunk-table offset (lazrs panics on some bad values).
+
+    A VLR is a 54-byte header (record id u16 at 18, payload length u16 at 20) and its payload;
+    LASzip's (user id ``laszip encoded``, record 22204) has the chunk size (u32) at payload byte 12.
+    The point data start with the chunk table's offset (i64, -1 when absent).
+    """
+    pos, chunk = hsize, None
+    for _ in range(nvlr):
+        if pos + 54 > offset:
+            raise _fail(name, "corrupt LAS header: VLRs run into the point data")
+        user = data[pos + 2:pos + 18].rstrip(b"\0")
+        rid, plen = struct.unpack_from("<HH", data, pos + 18)
+        if user == b"laszip encoded" and rid == 22204:
+            if plen < 34 or pos + 54 + plen > offset:
+                raise _fail(name, "corrupt LAZ: LASzip VLR too short")
+            (chunk,) = struct.unpack_from("<I", data, pos + 54 + 12)
+            (n_items,) = struct.unpack_from("<H", data, pos + 54 + 32)
+            if plen < 34 + 6 * n_items:
+                raise _fail(name, "corrupt LAZ: LASzip VLR too short for its items")
+            items = [struct.unpack_from("<HHH", data, pos + 54 + 34 + 6 * i) for i in range(n_items)]
+        pos += 54 + plen
+    if chunk is None:
+        raise _fail(name, "corrupt LAZ: compressed point format but no LASzip VLR")
+    for typ, size, _version in items:
+        if typ not in _LASZIP_ITEM_SIZES or _LASZIP_ITEM_SIZES[typ] not in (None, size):
+            raise _fail(name, f"corrupt LAZ: LASzip item type {typ} of {size} bytes")
+    if sum(it[1] for it in items) != reclen:
+        raise _fail(name, f"corrupt LAZ: LASzip items total {sum(it[1] for it in items)} bytes, records are {reclen}")
+    if chunk == 0 or (chunk != 0xFFFFFFFF and chunk > max(count, 1_000_000)):
+        raise _fail(name, f"corrupt LAZ: chunk size {chunk} for {count} points")
+    if offset + 8 > len(data):
+        raise _fail(name, "truncated LAZ: no point data")
+    (table,) = struct.unpack_from("<q", data, offset)
+    if table != -1 and not offset + 8 <= table <= len(data):
+        raise _fail(name, f"corrupt LAZ: chunk table offset {table} outside the file")
+
+
 def read_las(data: bytes, name: str) -> Cloud:
     """Parse a LAS or LAZ file with ``laspy`` (``lazrs`` backend for LAZ).
 
@@ -632,13 +727,14 @@ def read_las(data: bytes, name: str) -> Cloud:
         import laspy
     except ImportError:
         raise _fail(name, "reading LAS/LAZ needs the laspy package (pip install 'laspy[lazrs]')") from None
-    if not data.startswith(b"LASF"):
-        raise _fail(name, "not a LAS/LAZ file (no LASF signature)")
+    _check_las_header(data, name)
     try:
         las = laspy.read(io.BytesIO(data))
         declared = int(las.header.point_count)
         x, y, z = (np.asarray(c, dtype=np.float64) for c in (las.x, las.y, las.z))
-    except Exception as exc:  # noqa: BLE001 -- laspy and its backends raise many kinds of error
+    except (KeyboardInterrupt, SystemExit):
+        raise
+    except BaseException as exc:  # noqa: BLE001 -- laspy raises many kinds; lazrs panics are BaseExceptions
         raise _fail(name, f"not a readable LAS/LAZ file ({type(exc).__name__}: {exc})") from None
     if len(x) != declared:
         raise _fail(name, f"LAS holds {len(x)} points, its header declares {declared}")
