@@ -150,6 +150,11 @@ def align(
         tgt = load_cloud(target)
         if src.dim != tgt.dim:
             _fail(f"{source} is {src.dim}D but {target} is {tgt.dim}D")
+        warnings = []
+        for name, c in ((source, src), (target, tgt)):
+            n_bad = int((~np.isfinite(c.points).all(axis=1)).sum())
+            if n_bad:
+                warnings.append(f"warning: {name}: {n_bad} rows with NaN/inf are dropped")
         T0 = _parse_init(init, src.dim)
         overrides = _flag_overrides(max_distance=max_distance, backend=backend, voxel=voxel)
         choice = None
@@ -159,13 +164,16 @@ def align(
             choice = choose_variant(src, tgt)
             variant = choice.variant
             overrides = {**choice.overrides, **overrides}
-        cfg = resolve_config(variant=variant, config=config, **overrides)
+        cfg = resolve_config(variant=variant, config=config, dim=src.dim, **overrides)
     except RegistrationError as exc:
         _fail(str(exc))
     try:
         result = do_align(src, tgt, init=T0, config=cfg)
     except RegistrationError as exc:
         _fail(f"{source} onto {target}: {exc}")
+    if not quiet:  # only once the run has gone through: an error stays a single line
+        for w in warnings:
+            typer.echo(w, err=True)
     if save_aligned is not None:
         from . import lie
         from .io import save_cloud

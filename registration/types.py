@@ -187,7 +187,9 @@ class Result:
     stop_reason : str
         One of ``"step_size"``, ``"cost_change"``, ``"cycle"`` (the last two increments cancel:
         a 2-cycle between correspondence sets), ``"max_iterations"``,
-        ``"too_few_correspondences"``, ``"singular_system"``.
+        ``"too_few_correspondences"``, ``"singular_system"``; from a backend also ``"backend"``
+        (the library stopped without meeting our step criterion: not converged) and
+        ``"backend_nan"`` (the library returned a non-finite pose; the input pose is kept).
     iterations : int
         Iterations run, over all pyramid levels; -1 when a backend does not report it.
     history : tuple of IterationRecord

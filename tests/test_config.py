@@ -58,14 +58,42 @@ def test_invalid_yaml(tmp_path):
         resolve_config(config=p)
 
 
+@pytest.fixture(scope="module")
+def sim3d():
+    from registration.simulate import lidar_pair
+
+    return lidar_pair(seed=4, beams=32, cols=900)
+
+
+def _is_3d(cfg) -> bool:
+    return cfg.variant == "point_to_plane" or cfg.voxel_size is not None or cfg.backend != "native"
+
+
 @pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
-def test_every_preset_runs(path):
+def test_every_preset_runs(path, sim3d, data_dir):
+    """Every preset once, on data of its kind: 2D presets on the room, object-scale 3D presets on the
+    bunny, the others on a simulated LiDAR pair (exact ground truth)."""
     cfg = resolve_config(config=path)
-    if cfg.variant in ("point_to_plane",):
-        pytest.skip("3D-only preset; run by the 3D tests")
-    ref = room_2d()
-    T = lie.from_xytheta(0.1, -0.08, 0.04)
-    r = reg.align(lie.transform_points(lie.inverse(T), ref), ref, config=path)
+    if not _is_3d(cfg):
+        ref = room_2d()
+        T = lie.from_xytheta(0.1, -0.08, 0.04)
+        r = reg.align(lie.transform_points(lie.inverse(T), ref), ref, config=path)
+        tol_t, tol_r = 1e-3, 1e-3
+    elif "partial_overlap_3d" in path.stem:
+        from registration.io import load_cloud
+
+        src = load_cloud(data_dir / "bunny-pcl" / "bun0.pcd")
+        tgt = load_cloud(data_dir / "bunny-pcl" / "bun4.pcd")
+        T = np.eye(4)
+        T[:3, :3] = [[0.825336, 0, -0.564642], [0, 1, 0], [0.564642, 0, 0.825336]]
+        T[:3, 3] = [0.037267, 0, 0.038325]
+        r = reg.align(src, tgt, config=path)
+        tol_t, tol_r = 3e-3, np.radians(2.0)
+    else:
+        src, tgt, T = sim3d
+        r = reg.align(src, tgt, config=path)
+        tol_t, tol_r = 0.02, np.radians(0.1)
     E = lie.inverse(T) @ r.T_target_source
-    assert np.linalg.norm(E[:2, 2]) < 1e-3 and lie.rotation_angle(E) < 1e-3, path.name
-    assert r.converged
+    d = E.shape[0] - 1
+    assert np.linalg.norm(E[:d, d]) < tol_t and lie.rotation_angle(E) < tol_r, (path.name, E)
+    assert r.converged or r.iterations < 0, path.name  # backends that report no iterations

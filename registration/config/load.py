@@ -8,7 +8,7 @@ import yaml
 from pydantic import ValidationError
 
 from ..types import RegistrationError
-from .schema import VARIANT_DEFAULTS, ICPConfig
+from .schema import BACKEND_DEFAULTS, VARIANT_DEFAULTS, ICPConfig
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 
@@ -50,13 +50,16 @@ def load_config(path: str | Path) -> ICPConfig:
 
 
 def resolve_config(
-    variant: str | None = None, config: str | Path | ICPConfig | dict | None = None, **overrides
+    variant: str | None = None, config: str | Path | ICPConfig | dict | None = None, *, dim: int | None = None,
+    **overrides,
 ) -> ICPConfig:
     """Build the effective configuration.
 
     Precedence, lowest first: the schema defaults, the recommended defaults of the chosen
-    variant (``VARIANT_DEFAULTS``), the YAML file / config object / dict, then ``overrides``.
-    The variant is ``variant`` if given, else the one the config names, else point-to-line.
+    variant (``VARIANT_DEFAULTS``, or ``BACKEND_DEFAULTS`` for the Open3D / small_gicp backends),
+    the YAML file / config object / dict, then ``overrides``.
+    The variant is ``variant`` if given, else the one the config names, else the data's default:
+    point-to-line for 2D (``dim=2`` or unknown), point-to-plane for 3D (``dim=3``).
 
     Raises
     ------
@@ -74,9 +77,11 @@ def resolve_config(
     else:
         layer = _read_yaml(config)
         where = str(config)
-    chosen = variant or overrides.get("variant") or layer.get("variant") or "point_to_line"
+    default = "point_to_plane" if dim == 3 else "point_to_line"
+    chosen = variant or overrides.get("variant") or layer.get("variant") or default
+    backend = overrides.get("backend") or layer.get("backend") or "native"
     merged: dict = {}
-    merged.update(VARIANT_DEFAULTS.get(chosen, {}))
+    merged.update(BACKEND_DEFAULTS.get(backend, {}).get(chosen, VARIANT_DEFAULTS.get(chosen, {})))
     merged.update(layer)
     where_over = "options" if not layer else where
     merged.update({k: v for k, v in overrides.items()})

@@ -144,6 +144,21 @@ class ICPConfig(_Strict):
 
 # The recommended configuration of each variant: what a user who names only the variant gets.
 # Measured on the ACES relations (2D) and documented in the README.
+# Backends run only what their library offers (no trimming; Open3D has kernels for
+# point-to-plane only, small_gicp none), so their recommended defaults differ.
+BACKEND_DEFAULTS: dict[str, dict[str, dict]] = {
+    "open3d": {
+        "point_to_point": {"kernel": "none", "max_correspondence_distance": 0.5},
+        "point_to_plane": {"kernel": "huber", "max_correspondence_distance": 1.0},
+        "gicp": {"kernel": "none", "max_correspondence_distance": 1.0},
+    },
+    "small_gicp": {
+        "point_to_point": {"kernel": "none", "max_correspondence_distance": 0.5},
+        "point_to_plane": {"kernel": "none", "max_correspondence_distance": 1.0},
+        "gicp": {"kernel": "none", "max_correspondence_distance": 1.0},
+    },
+}
+
 VARIANT_DEFAULTS: dict[str, dict] = {
     "point_to_point": {"kernel": "huber", "trim_ratio": 0.9, "max_correspondence_distance": 0.5},
     # Cauchy with a MAD scale: 0.030 m / 0.32 deg mean on ACES, vs 0.031 m / 0.33 deg for Huber

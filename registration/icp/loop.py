@@ -193,7 +193,9 @@ class ICP:
             d = src.dim
             R = T[:d, :d]
             C = tgt.covariances[tidx] + R @ src.covariances[sel] @ R.T
-            info = np.linalg.inv(C)
+            # a tiny ridge keeps user-supplied singular covariances (exact planes) invertible;
+            # our plane-regularised ones (eigenvalues eps, 1, 1) are far from it
+            info = np.linalg.inv(C + 1e-9 * np.eye(d))
         normals = tgt.normals[tidx] if self.solver.needs_normals else None
         return Pairs(src_t[sel], tgt.points[tidx], normals, info)
 
@@ -245,6 +247,8 @@ class ICP:
         if T0.shape != (d + 1, d + 1) or not lie.is_rigid(T0):
             raise RegistrationError(f"init must be a rigid {d + 1}x{d + 1} transform")
 
+        if self.backend is not None and prior_pose is not None:
+            raise RegistrationError(f"prior_pose is only supported by the native backend, not {cfg.backend}")
         src = self._prepare(source, "source")
         tgt = self._prepare(target, "target")
         # centred pose: T_c = Tr(-c_t) T Tr(c_s)

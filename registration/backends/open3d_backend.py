@@ -1,0 +1,320 @@
+"""Open3D backend: one pyramid level run by Open3D's legacy ICP pipelines (Open3D 0.18-0.20).
+
+Mapping of our variants
+-----------------------
+``point_to_point``
+    ``registration_icp`` with ``TransformationEstimationPointToPoint()`` (Kabsch/Umeyama). Open3D's
+    point-to-point estimator has no robust kernel: a kernel other than ``"none"`` is an error.
+``point_to_plane``
+    ``registration_icp`` with ``TransformationEstimationPointToPlane(kernel)`` on *our* target
+    normals. Kernels: ``huber`` -> ``HuberLoss(c)``, ``cauchy`` -> ``CauchyLoss(c)``,
+    ``tukey`` -> ``TukeyLoss(c)`` (the same weight functions as ``registration.weighting``) and
+    ``geman_mcclure`` -> ``GMLoss(c**2)`` (Open3D's GM weight is ``k / (k + r^2)^2``, i.e. ours
+    ``1 / (1 + (r/c)^2)^2`` up to a constant factor when ``k = c^2``). ``welsch`` has no Open3D
+    counterpart and is an error.
+    *Kernel scale*: with ``kernel_scale`` given it is used as is. With ``kernel_scale=None`` (our
+    loop re-estimates it by MAD every iteration) Open3D cannot re-estimate it, so the scale is
+    estimated **once**, by ``registration.weighting.mad_scale`` on the point-to-plane residuals
+    of the nearest-neighbour pairs at the level's initial pose (one extra search, ~4 ms at 6k
+    points), and then held fixed for the level. A far-off initial pose therefore gives a larger
+    (less robust) scale than our loop ends with.
+``gicp``
+    ``registration_generalized_icp``. Our plane-regularised covariances ``C = I - (1 - eps) n n^T``
+    are handed over as the normal ``n`` and ``TransformationEstimationForGeneralizedICP(eps)``,
+    from which Open3D rebuilds exactly the same matrices (``Rx diag(eps, 1, 1) Rx^T``); this
+    avoids ``Matrix3dVector``, whose element-wise conversion costs ~1 us per matrix (6.5 ms for
+    6k points, an eighth of a whole registration), for ~0.7 ms of numpy per cloud. Covariances of
+    any other form are passed through ``PointCloud.covariances``, which Open3D 0.20 uses when
+    present. Open3D applies a kernel to each whitened residual component, not to the Mahalanobis
+    norm our loop weights, so a GICP kernel is an error rather than a silently different estimator.
+
+Options Open3D does not have (mutual check, normal gate, trimming, the Tikhonov prior,
+projective association) raise ``RegistrationError`` naming the option unless it is at its neutral
+value (``mutual=False``, ``normal_gate_deg=None``, ``trim_ratio=1``, ``tikhonov=0``,
+``correspondence="kdtree"``). Only 3D clouds are accepted. ``max_correspondence_distance=None``
+becomes a gate larger than any distance between the two clouds. ``cfg.threads`` (None: all cores)
+is applied with ``open3d.utility.set_max_threads`` (process-wide; Open3D ignores
+``OMP_NUM_THREADS``).
+
+Stopping
+--------
+Open3D stops when both the fitness and the inlier RMSE change by less than
+``ICPConvergenceCriteria(relative_fitness, relative_rmse)`` (absolute changes, despite the names;
+we pass ``cfg.cost_tolerance`` for both) or after ``max_iteration`` (the level's cap), and reports
+neither which nor the iteration count. We therefore return ``iterations=-1`` and decide
+convergence ourselves with a fixed-point test: the step one more iteration would take at the
+returned pose, computed from Open3D's own final correspondence set (which Open3D computes at the
+final transformation) with the same estimator (Open3D's ``compute_transformation`` for
+point-to-point / point-to-plane; our GICP solver on the same covariances for GICP, the same
+Gauss-Newton system). Below ``translation_tolerance`` and ``rotation_tolerance`` it is reported as
+``"step_size"`` (converged); otherwise ``"backend"`` (not converged: Open3D stopped on its own
+criterion or its iteration cap while the pose was still moving). The test needs no
+nearest-neighbour search; on the 6k-point lidar level it costs ~0.1 ms for point-to-point and
+point-to-plane and ~1.5 ms for GICP.
+A non-finite transformation (Open3D's GICP can return NaN on singular covariances) is never
+returned: the level's input pose comes back with ``stop_reason="backend_nan"``.
+
+The final correspondence set is handed to the loop as ``LevelOutcome.pairs`` (sorted by source
+index), so the diagnostics do not search again.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import open3d as o3d
+
+from ..correspondences.kdtree import KDTreeMatcher
+from ..icp import criteria
+from ..icp.loop import LevelOutcome
+from ..solvers.base import solve_increment
+from ..types import RegistrationError
+from ..weighting import mad_scale
+
+__all__ = ["run_level"]
+
+_reg = o3d.pipelines.registration
+_V3 = o3d.utility.Vector3dVector
+_KERNELS = {"huber": _reg.HuberLoss, "cauchy": _reg.CauchyLoss, "tukey": _reg.TukeyLoss, "geman_mcclure": _reg.GMLoss}
+NAME = "open3d"
+
+
+def _check_options(cfg, dim: int, backend: str, kernels: tuple[str, ...]) -> None:
+    """Raise ``RegistrationError`` for an option ``backend`` cannot honour.
+
+    Parameters
+    ----------
+    cfg : ICPConfig
+        The run's configuration.
+    dim : int
+        Dimension of the clouds.
+    backend : str
+        Backend name, for the message.
+    kernels : tuple of str
+        Kernels the backend supports for ``cfg.variant`` (``"none"`` is always accepted).
+    """
+    where = f"backend={backend!r}"
+    if dim != 3:
+        raise RegistrationError(f"{where} registers 3D clouds only; use backend='native' for {dim}D data")
+    if cfg.variant not in ("point_to_point", "point_to_plane", "gicp"):
+        raise RegistrationError(f"{where} does not support variant={cfg.variant!r}")
+    neutral = (
+        ("mutual", cfg.mutual, False),
+        ("normal_gate_deg", cfg.normal_gate_deg, None),
+        ("trim_ratio", cfg.trim_ratio, 1.0),
+        ("tikhonov", cfg.tikhonov, 0.0),
+        ("correspondence", cfg.correspondence, "kdtree"),
+    )
+    for option, value, off in neutral:
+        if value != off:
+            raise RegistrationError(
+                f"{where} does not support {option}={value!r}; set {option}={off!r} or use backend='native'"
+            )
+    if cfg.kernel != "none" and cfg.kernel not in kernels:
+        raise RegistrationError(
+            f"{where} does not support kernel={cfg.kernel!r} with variant={cfg.variant!r} "
+            f"(supported: {', '.join(('none', *kernels))}); use backend='native' for it"
+        )
+
+
+def _finite_gate(dmax: float | None, src_pts: np.ndarray, tgt_pts: np.ndarray, T: np.ndarray) -> float:
+    """The distance gate, or (for ``None``) one larger than any source-target distance at ``T``."""
+    if dmax is not None:
+        return float(dmax)
+    lo_s, hi_s = src_pts.min(axis=0), src_pts.max(axis=0)
+    corners = np.array([[x, y, z] for x in (lo_s[0], hi_s[0]) for y in (lo_s[1], hi_s[1]) for z in (lo_s[2], hi_s[2])])
+    corners = corners @ T[:3, :3].T + T[:3, 3]
+    allp = np.vstack([corners, tgt_pts.min(axis=0), tgt_pts.max(axis=0)])
+    return float(np.linalg.norm(allp.max(axis=0) - allp.min(axis=0))) * 1.01 + 1.0
+
+
+def _set_threads(threads: int | None) -> None:
+    n = int(threads or os.cpu_count() or 1)
+    if hasattr(o3d.utility, "set_max_threads") and o3d.utility.get_max_threads() != n:
+        o3d.utility.set_max_threads(n)
+
+
+def _vec3(a: np.ndarray):
+    # Open3D needs a writeable, C-contiguous float64 buffer; Cloud arrays are read-only: one copy
+    return _V3(np.array(a, dtype=np.float64, order="C"))
+
+
+def plane_normals(C: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, float] | None:
+    """Normals ``n`` and ``eps`` with ``C_i = I - (1 - eps) n_i n_i^T`` for every i, or None.
+
+    Our GICP covariances have this form (eigenvalues ``(eps, 1, 1)``). The normals are oriented
+    with ``n_x >= 0``: Open3D's ``GetRotationFromE1ToX`` falls back to the identity when the
+    normal is within ~8 degrees of ``-x``, which would misplace the disc.
+    """
+    N = C.shape[0]
+    if N == 0:
+        return None
+    C9 = np.asarray(C, dtype=np.float64).reshape(N, 9)
+    tr = C9[:, 0] + C9[:, 4] + C9[:, 8]
+    eps = float(tr[0] - 2.0)
+    if not (0.0 <= eps < 1.0) or np.abs(tr - tr[0]).max() > tol:
+        return None
+    rows = np.arange(N)
+    i = C9[:, ::4].argmin(axis=1)  # the largest diagonal entry of (1 - eps) n n^T = I - C
+    col = -C9.reshape(N, 3, 3)[rows, i]  # row i of -C; a column of I - C once symmetry is checked below
+    col[rows, i] += 1.0
+    n = col / np.sqrt(np.einsum("ij,ij->i", col, col))[:, None]
+    if not np.all(np.isfinite(n)):
+        return None
+    np.negative(n, out=n, where=n[:, :1] < 0.0)
+    rebuilt = np.eye(3).reshape(1, 9) - (1.0 - eps) * (n[:, [0, 0, 0, 1, 1, 1, 2, 2, 2]] * n[:, [0, 1, 2] * 3])
+    if np.abs(rebuilt - C9).max() > tol:
+        return None
+    return n, eps
+
+
+def _attach_covariances(source, target, src_o3d, tgt_o3d) -> float:
+    """Hand both clouds' covariances to Open3D; returns the epsilon for its GICP estimator.
+
+    As normals (cheap, exact) when both are plane-regularised with the same ``eps``, else as
+    ``PointCloud.covariances`` (exact, ~1 us per matrix).
+    """
+    fs = plane_normals(np.asarray(source.covariances))
+    ft = plane_normals(np.asarray(target.covariances)) if fs is not None else None
+    if fs is not None and ft is not None and abs(fs[1] - ft[1]) <= 1e-12:
+        src_o3d.normals = _V3(fs[0])
+        tgt_o3d.normals = _V3(ft[0])
+        return fs[1]
+    m3 = o3d.utility.Matrix3dVector
+    src_o3d.covariances = m3(np.array(source.covariances, dtype=np.float64, order="C"))
+    tgt_o3d.covariances = m3(np.array(target.covariances, dtype=np.float64, order="C"))
+    return 1e-3
+
+
+def _initial_scale(cfg, source, target, T: np.ndarray, dmax: float) -> float:
+    """MAD kernel scale of the point-to-plane residuals of the nearest neighbours at pose ``T``."""
+    src_t = source.points @ T[:3, :3].T + T[:3, 3]
+    _, idx = KDTreeMatcher(target.points, cfg.threads).match(src_t, dmax)
+    ok = idx >= 0
+    r = np.einsum("ij,ij->i", src_t[ok] - target.points[idx[ok]], target.normals[idx[ok]])
+    return mad_scale(r, cfg.kernel, cfg.kernel_scale_min)
+
+
+def _inv3(M: np.ndarray) -> np.ndarray | None:
+    """Inverses of (N, 3, 3) matrices by cofactors (5x faster than ``np.linalg.inv`` here); None if singular."""
+    a, b, c = M[:, 0, 0], M[:, 0, 1], M[:, 0, 2]
+    d, e, f = M[:, 1, 0], M[:, 1, 1], M[:, 1, 2]
+    g, h, i = M[:, 2, 0], M[:, 2, 1], M[:, 2, 2]
+    A, B, C = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * A + b * B + c * C
+    if not np.all(np.isfinite(det)) or np.any(np.abs(det) <= 1e-300):
+        return None
+    adj = np.stack([A, c * h - b * i, b * f - c * e, B, a * i - c * g, c * d - a * f, C, b * g - a * h,
+                    a * e - b * d], 1)
+    return (adj / det[:, None]).reshape(-1, 3, 3)
+
+
+def _gicp_next_step(source, target, T: np.ndarray, sel: np.ndarray, tidx: np.ndarray) -> np.ndarray | None:
+    """The Gauss-Newton increment of our GICP cost at ``T`` with fixed pairs (same system as ``solvers.gicp``).
+
+    ``H = sum J^T W J``, ``g = sum J^T W e`` with ``J = [I, -[s]x]`` and ``W = (C_q + R C_p R^T)^-1``,
+    as one (6 x 3K) @ (3K x 6) product: 1.6 ms at 6k pairs, against 3.4 ms for the generic einsums.
+    """
+    R = T[:3, :3]
+    n = sel.size
+    CsRt = (source.covariances[sel].reshape(-1, 3) @ R.T).reshape(n, 3, 3)  # C_p R^T
+    RCsRt = (CsRt.transpose(0, 2, 1).reshape(-1, 3) @ R.T).reshape(n, 3, 3)  # (R C_p R^T)^T = R C_p R^T
+    W = _inv3(target.covariances[tidx] + RCsRt)
+    if W is None:
+        return None
+    s = source.points[sel] @ R.T + T[:3, 3]
+    e = s - target.points[tidx]
+    J = np.zeros((n, 3, 6))
+    J[:, 0, 0] = J[:, 1, 1] = J[:, 2, 2] = 1.0
+    J[:, 0, 4], J[:, 0, 5] = s[:, 2], -s[:, 1]  # -[s]x
+    J[:, 1, 3], J[:, 1, 5] = -s[:, 2], s[:, 0]
+    J[:, 2, 3], J[:, 2, 4] = s[:, 1], -s[:, 0]
+    WJ = (W @ J).reshape(-1, 6)
+    return solve_increment(J.reshape(-1, 6).T @ WJ, WJ.T @ e.reshape(-1), None)
+
+
+def run_level(icp, level_index: int, level, source, target, T: np.ndarray) -> LevelOutcome:
+    """Run one pyramid level with Open3D's legacy ICP.
+
+    Parameters
+    ----------
+    icp : ICP
+        The calling registration (its ``cfg``).
+    level_index : int
+        Index of the level (0 = coarsest); unused.
+    level : Level
+        The level's ``max_correspondence_distance`` and ``max_iterations``.
+    source, target : Cloud
+        The level's prepared, centred 3D clouds (target normals for point-to-plane, covariances
+        of both for GICP).
+    T : (4, 4) array
+        Centred initial pose.
+
+    Returns
+    -------
+    LevelOutcome
+        Final centred pose, ``stop_reason`` ``"step_size"`` / ``"backend"`` / ``"backend_nan"``,
+        ``iterations=-1``, no per-iteration records, and Open3D's final correspondences.
+
+    Raises
+    ------
+    RegistrationError
+        For an option Open3D does not support, or when Open3D fails.
+    """
+    cfg = icp.cfg
+    variant = cfg.variant
+    kernels = tuple(_KERNELS) if variant == "point_to_plane" else ()
+    _check_options(cfg, source.dim, NAME, kernels)
+    _set_threads(cfg.threads)
+    T = np.asarray(T, dtype=np.float64)
+    dmax = _finite_gate(level.max_correspondence_distance, source.points, target.points, T)
+    crit = _reg.ICPConvergenceCriteria(
+        relative_fitness=cfg.cost_tolerance, relative_rmse=cfg.cost_tolerance, max_iteration=level.max_iterations
+    )
+    src = o3d.geometry.PointCloud(_vec3(source.points))
+    tgt = o3d.geometry.PointCloud(_vec3(target.points))
+    try:
+        if variant == "point_to_point":
+            est = _reg.TransformationEstimationPointToPoint(False)
+            res = _reg.registration_icp(src, tgt, dmax, T, est, crit)
+        elif variant == "point_to_plane":
+            tgt.normals = _vec3(target.normals)
+            if cfg.kernel == "none":
+                est = _reg.TransformationEstimationPointToPlane()
+            else:
+                c = cfg.kernel_scale
+                if c is None:
+                    c = _initial_scale(cfg, source, target, T, dmax)
+                k = c * c if cfg.kernel == "geman_mcclure" else c
+                est = _reg.TransformationEstimationPointToPlane(_KERNELS[cfg.kernel](k))
+            res = _reg.registration_icp(src, tgt, dmax, T, est, crit)
+        else:
+            est = _reg.TransformationEstimationForGeneralizedICP(_attach_covariances(source, target, src, tgt))
+            res = _reg.registration_generalized_icp(src, tgt, dmax, T, est, crit)
+    except RuntimeError as exc:
+        raise RegistrationError(f"Open3D {variant} failed: {exc}") from None
+
+    T_new = np.asarray(res.transformation)
+    if not np.all(np.isfinite(T_new)):
+        return LevelOutcome(T, "backend_nan", [], -1, None)
+    cs = np.asarray(res.correspondence_set).reshape(-1, 2)
+    order = np.argsort(cs[:, 0], kind="stable")
+    sel = cs[order, 0].astype(np.intp)
+    tidx = cs[order, 1].astype(np.intp)
+
+    if sel.size < 6:
+        return LevelOutcome(T_new, criteria.TOO_FEW, [], -1, (sel, tidx))
+    # fixed-point test: the step one more Open3D iteration would take from the returned pose
+    if variant == "gicp":
+        dT = _gicp_next_step(source, target, T_new, sel, tidx)
+    else:
+        moved = o3d.geometry.PointCloud(src)
+        moved.transform(T_new)
+        dT = np.asarray(est.compute_transformation(moved, tgt, res.correspondence_set))
+    stop = "backend"
+    if dT is not None and np.all(np.isfinite(dT)):
+        st, sr = criteria.step_sizes(dT)
+        if st <= cfg.translation_tolerance and sr <= cfg.rotation_tolerance:
+            stop = criteria.STEP_SIZE
+    return LevelOutcome(T_new, stop, [], -1, (sel, tidx))

@@ -1,0 +1,2 @@
+variant: point_to_plane
+max_iteratons: 30
