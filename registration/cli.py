@@ -137,6 +137,9 @@ def align(
                                                            "frame (.npy, .xyz/.txt/.csv, .pcd, .ply).")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable summary on stdout.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing; use the exit code.")] = False,
+    rerun: Annotated[Path | None, typer.Option(help="Save a Rerun recording (.rrd) of every iteration.")] = None,
+    rerun_spawn: Annotated[bool, typer.Option("--rerun-spawn", help="Open the Rerun viewer live.")] = False,
+    plot: Annotated[Path | None, typer.Option(help="Save a PNG: before/after overlay and convergence.")] = None,
 ) -> None:
     """Register SOURCE onto TARGET and print the pose and its quality report."""
     from . import __version__
@@ -167,10 +170,24 @@ def align(
         cfg = resolve_config(variant=variant, config=config, dim=src.dim, **overrides)
     except RegistrationError as exc:
         _fail(str(exc))
+    insp = None
+    if rerun is not None or rerun_spawn:
+        try:
+            from .viz.rerun_inspector import RerunInspector
+        except ImportError as exc:
+            _fail(f"--rerun needs rerun-sdk ({exc})")
+        insp = RerunInspector(recording_path=rerun, spawn=rerun_spawn, application_id="registration align")
     try:
-        result = do_align(src, tgt, init=T0, config=cfg)
+        result = do_align(src, tgt, init=T0, config=cfg, inspector=insp)
     except RegistrationError as exc:
         _fail(f"{source} onto {target}: {exc}")
+    finally:
+        if insp is not None:
+            insp.close()
+    if plot is not None:
+        from .viz.plots import plot_result
+
+        plot_result(result, src, tgt, path=plot, init=T0)
     if not quiet:  # only once the run has gone through: an error stays a single line
         for w in warnings:
             typer.echo(w, err=True)
@@ -185,6 +202,8 @@ def align(
             _fail(str(exc))
     payload = result.to_dict()
     payload["config"] = cfg.model_dump()
+    if T0 is not None:
+        payload["init"] = T0.tolist()
     if choice is not None:
         payload["choice"] = choice.as_dict()
     payload["versions"] = {"registration": __version__, "numpy": np.__version__, "python": sys.version.split()[0]}
@@ -258,6 +277,32 @@ def variants() -> None:
             default = f.default if f.default_factory is None else "(see below)"
             extra = f"  [{', '.join(rng)}]" if rng else ""
             typer.echo(f"  {name} = {default!r}{extra}\n      {f.description or ''}")
+
+
+@app.command("plot")
+def plot_cmd(
+    result_json: Annotated[Path, typer.Argument(help="A result written by `registration align --output`.")],
+    out: Annotated[Path, typer.Option("-o", "--output", help="PNG to write.")] = Path("registration.png"),
+    source: Annotated[str | None, typer.Option(help="Source file, for the before/after overlay.")] = None,
+    target: Annotated[str | None, typer.Option(help="Target file, for the before/after overlay.")] = None,
+    width: Annotated[int, typer.Option(help="Width in pixels.")] = 1400,
+    height: Annotated[int, typer.Option(help="Height in pixels.")] = 900,
+) -> None:
+    """Plot a saved result: convergence curve, and the before/after overlay when clouds are given."""
+    from .io import load_cloud
+    from .types import RegistrationError
+    from .viz.plots import plot_result
+
+    try:
+        doc = json.loads(result_json.read_text())
+    except (OSError, ValueError) as exc:
+        _fail(f"{result_json}: not a readable result JSON ({exc})")
+    try:
+        src = load_cloud(source) if source else None
+        tgt = load_cloud(target) if target else None
+        plot_result(doc, src, tgt, path=out, width=width, height=height)
+    except (RegistrationError, ValueError, KeyError) as exc:
+        _fail(f"{result_json}: {exc}")
 
 
 @app.command()

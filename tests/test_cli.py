@@ -219,3 +219,18 @@ def test_output_file_has_ordinary_permissions(tmp_path):
     out = tmp_path / "r.json"
     run("align", tmp_path / "t.npy", tmp_path / "t.npy", "--output", out, "--quiet")
     assert out.stat().st_mode & 0o044  # readable by group/others under the usual umask
+
+
+def test_rerun_plot_and_plot_command(tmp_path, data_dir):
+    log = data_dir / "carmen-2d" / "aces.clf.bz2"
+    rrd, png, out, png2 = tmp_path / "r.rrd", tmp_path / "a.png", tmp_path / "r.json", tmp_path / "b.png"
+    p = run("align", f"{log}#101", f"{log}#100", "--rerun", rrd, "--plot", png, "--output", out, "--quiet")
+    assert p.returncode in (0, 4), p.stderr
+    assert rrd.stat().st_size > 1000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    p = run("plot", out, "-o", png2, "--width", "800", "--height", "600")
+    assert p.returncode == 0, p.stderr
+    import struct
+
+    assert struct.unpack(">II", png2.read_bytes()[16:24]) == (800, 600)
+    (tmp_path / "junk.json").write_text("{not json")
+    assert_clean_error(run("plot", tmp_path / "junk.json", "-o", png2), 2, "junk.json")

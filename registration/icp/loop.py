@@ -36,7 +36,7 @@ from ..preprocess import (
 from ..quality import analyse_degeneracy, covariance_from_hessian, evaluate_gates
 from ..solvers import SOLVERS, Pairs, make_prior
 from ..types import Cloud, IterationRecord, RegistrationError, Result
-from ..viz.inspector import IterationState
+from ..viz.inspector import IterationState, NullInspector
 from ..weighting import kernel_weights, mad_scale, normal_gate, trim
 from . import criteria
 from .multiscale import Level, build_levels
@@ -98,7 +98,8 @@ class ICP:
     def __init__(self, config: ICPConfig, inspector=None) -> None:
         self.cfg = config
         self.solver = SOLVERS[config.variant]()
-        self.inspector = inspector
+        # the null inspector is dropped here, so the loop builds no states for it at all
+        self.inspector = None if isinstance(inspector, NullInspector) else inspector
         if config.backend == "native":
             self.backend = None
         else:
@@ -275,7 +276,7 @@ class ICP:
         for li, level in enumerate(levels):
             src_l, tgt_l = self._level_clouds(src.cloud, tgt.cloud, level, cache)
             if self.inspector is not None:
-                self.inspector.on_level(li, src_l, tgt_l)
+                self.inspector.on_level(li, src_l, tgt_l, source_centroid=src.centroid, target_centroid=tgt.centroid)
             if self.backend is None:
                 matcher = make_matcher(cfg.correspondence, tgt_l, cfg.projective_window, sensor_origin, cfg)
                 outcome = self._run_level(li, level, matcher, src_l, tgt_l, T, prior_add, len(history),
@@ -306,6 +307,8 @@ class ICP:
         prev_dT = None
         stop = criteria.MAX_ITERATIONS
         sel = tidx = None
+        if insp is not None:  # centred pose -> T_target_source
+            to_world, from_centred = _translation(c_t), lie.inverse(from_c)
         for _ in range(level.max_iterations):
             # associate (distance gate inside the search; normal gate, mutual check, trimming)
             src_t, sel, tidx = self._associate(matcher, src_l, tgt_l, T, dmax)
@@ -332,7 +335,7 @@ class ICP:
             reason, st, sr = criteria.check(dT, prev_dT, cost, prev_cost, cfg)
             records.append(IterationRecord(li, cost, int(sel.size), st, sr, scale))
             if insp is not None:
-                T_world = _translation(c_t) @ T @ lie.inverse(from_c)
+                T_world = to_world @ T @ from_centred
                 insp.on_iteration(
                     IterationState(li, it0 + len(records) - 1, T_world, sel, tidx, w, r, cost, scale, st, sr)
                 )

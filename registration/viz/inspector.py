@@ -44,7 +44,9 @@ class IterationState:
 class Inspector(Protocol):
     """Receives the loop's progress. Implementations must not modify what they are given."""
 
-    def on_level(self, level: int, source, target) -> None: ...
+    def on_level(self, level: int, source, target, *, source_centroid=None, target_centroid=None) -> None:
+        """A pyramid level starts. ``source`` / ``target`` are the level's clouds, *centred*: add
+        ``source_centroid`` / ``target_centroid`` to get them back in their own frames."""
 
     def on_iteration(self, state: IterationState) -> None: ...
 
@@ -52,9 +54,9 @@ class Inspector(Protocol):
 
 
 class NullInspector:
-    """The default inspector: does nothing (the loop skips building states for it)."""
+    """The default inspector: does nothing (``ICP`` drops it, so the loop builds no states for it)."""
 
-    def on_level(self, level: int, source, target) -> None:
+    def on_level(self, level: int, source, target, *, source_centroid=None, target_centroid=None) -> None:
         pass
 
     def on_iteration(self, state: IterationState) -> None:
