@@ -34,7 +34,8 @@ def align(
     variant : str, optional
         ``point_to_point``, ``point_to_line`` (2D), ``point_to_plane`` (3D), ``gicp``, or ``auto``
         (``registration.choose.choose_variant``: the lesson's flowchart on the data). Defaults to
-        the config's variant, else ``point_to_line`` for 2D and ``point_to_plane`` for 3D data. Naming only the variant gives its recommended
+        the config's variant, else ``point_to_line`` for 2D and ``point_to_plane`` for 3D data.
+        Naming only the variant gives its recommended
         configuration (``config.schema.VARIANT_DEFAULTS``).
     init : (d+1, d+1) array, optional
         Initial ``T_target_source`` (e.g. from odometry). Identity when omitted.

@@ -175,3 +175,51 @@ def _terminal_width() -> int:
         return os.get_terminal_size(sys.stdout.fileno()).columns
     except OSError:
         return 160
+
+
+# ----------------------------------------------------------------------------- added for bench_3d.py
+def package_versions(dists: Sequence[str]) -> list[tuple[str, str]]:
+    """(name, installed version) rows for the header; ``not installed`` for a missing distribution."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    rows = []
+    for d in dists:
+        try:
+            rows.append((d, version(d)))
+        except PackageNotFoundError:
+            rows.append((d, "not installed"))
+    return rows
+
+
+def usable_cores() -> str:
+    """Cores this process may run on (``sched_getaffinity``) next to ``os.cpu_count``."""
+    try:
+        aff = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        aff = None
+    return f"{os.cpu_count()} (usable by this process: {aff if aff is not None else 'unknown'})"
+
+
+def pin_thread_env(n: int, guard: str = "BENCH_THREADS_PINNED") -> None:
+    """Re-execute the script once with ``OMP/OPENBLAS/MKL_NUM_THREADS = n`` in its environment.
+
+    BLAS reads these variables when numpy is first imported, so they cannot be changed from inside
+    a running benchmark; ``guard`` (set in the child) stops the re-execution from looping.
+    """
+    keys = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+    if os.environ.get(guard) == str(n) and all(os.environ.get(k) == str(n) for k in keys):
+        return
+    env = dict(os.environ)
+    env.update({k: str(n) for k in keys})
+    env[guard] = str(n)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os.execve(sys.executable, [sys.executable, *sys.orig_argv[1:]], env)
+
+
+def fmt_ms(seconds: float | None) -> str:
+    """Milliseconds, 2 decimals below 10 ms, 1 below 1 s, none above; ``-`` for None/NaN."""
+    if seconds is None or not np.isfinite(seconds):
+        return "-"
+    ms = seconds * 1e3
+    return f"{ms:.2f}" if ms < 10 else f"{ms:.1f}" if ms < 1000 else f"{ms:.0f}"

@@ -205,8 +205,8 @@ def test_ranges_csv_scans_with_an_angle_spec(tmp_path, data_dir):
     f.write_text("# ranges angle_min_deg=-90 angle_increment_deg=1 max_range=50\n" + "\n".join(rows) + "\n")
     p = run("align", f"{f}#1", f"{f}#0", "--json")
     assert p.returncode in (0, 4), p.stderr
-    via_log = run("align", f"{data_dir / 'carmen-2d' / 'aces.clf.bz2'}#101", f"{data_dir / 'carmen-2d' / 'aces.clf.bz2'}#100",
-                  "--json")
+    log = data_dir / "carmen-2d" / "aces.clf.bz2"
+    via_log = run("align", f"{log}#101", f"{log}#100", "--json")
     a, b = json.loads(p.stdout), json.loads(via_log.stdout)
     assert np.allclose(a["T_target_source"], b["T_target_source"], atol=1e-6)
     assert_clean_error(run("align", f, f"{f}#0"), 2, "pick one")
