@@ -261,6 +261,33 @@ def evaluate(
 
 
 @app.command()
+def study(
+    study_yaml: Annotated[Path, typer.Argument(help="Study file (studies/*.yaml): datasets x methods x perturbations")],
+    output: Annotated[Path | None, typer.Option(help="Report folder (default: docs/studies/<name>).")] = None,
+    limit: Annotated[int | None, typer.Option(min=1, help="Reduced study: at most N pairs per dataset and N initial "
+                                              "guesses per level (sequence studies: N frames).")] = None,
+    workers: Annotated[int | None, typer.Option(min=1, help="Local worker processes (default: the CPU count; "
+                                                "1: run in this process).")] = None,
+    scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address (tcp://host:8786): run the study "
+                                                  "on that cluster.")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+) -> None:
+    """Run a comparison study (resumable: finished runs are kept) and write its tables, summary and plots."""
+    from .studies import load_study, run_study
+    from .types import RegistrationError
+
+    try:
+        out = output if output is not None else Path("docs") / "studies" / load_study(study_yaml).name
+        df = run_study(study_yaml, out, limit=limit, workers=workers, scheduler=scheduler, progress=not quiet)
+    except RegistrationError as exc:
+        _fail(str(exc))
+    except (OSError, TimeoutError) as exc:  # e.g. no Dask scheduler at that address
+        _fail(f"{scheduler or study_yaml}: {exc}")
+    typer.echo(f"{len(df)} runs ({df.attrs.get('executed', 0)} executed, {df.attrs.get('reused', 0)} reused); "
+               f"report: {out / 'summary.md'}")
+
+
+@app.command()
 def variants() -> None:
     """List every variant and option with its meaning, default and valid range (from the schema)."""
     from .config.schema import KERNELS, VARIANT_DEFAULTS, VARIANTS, ICPConfig, QualityGates
