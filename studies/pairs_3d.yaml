@@ -59,6 +59,8 @@ datasets:
 # object-scale replacements of the street-scale presets (lengths scaled with the scene)
 x-bunny-p2plane: &bunny_p2plane {voxel_size: [0.03, 0.015, 0.005], max_correspondence_distance: 0.01,
                                   kernel: huber, kernel_scale_min: 0.0002, max_iterations: 100}
+x-bunny-p2plane-plain: &bunny_p2plane_plain {voxel_size: [0.03, 0.015, 0.005], max_correspondence_distance: 0.01,
+                                              kernel: none, max_iterations: 100}
 x-bunny-gicp: &bunny_gicp {voxel_size: [0.03, 0.015, 0.005], max_correspondence_distance: 0.01,
                             max_iterations: 100}
 
@@ -67,13 +69,10 @@ methods:
   - {name: ours-p2plane, config: point_to_plane, by_dataset: {"bunny*": {options: *bunny_p2plane}}}
   - {name: ours-p2plane-o3d, config: point_to_plane, backend: open3d,
      by_dataset: {"bunny*": {options: *bunny_p2plane}}}
-  - {name: ours-p2plane-sg, config: point_to_plane, backend: small_gicp,
-     by_dataset: {"bunny*": {options: *bunny_p2plane}}}
+  # small_gicp has no robust kernels and neither library trims: the backends run the plain variants
+  - {name: ours-p2plane-sg, config: point_to_plane, backend: small_gicp, options: {kernel: none},
+     by_dataset: {"bunny*": {options: *bunny_p2plane_plain}}}
   - {name: ours-robust, config: point_to_plane_robust, by_dataset: {"bunny*": {config: partial_overlap_3d}}}
-  - {name: ours-robust-o3d, config: point_to_plane_robust, backend: open3d,
-     by_dataset: {"bunny*": {config: partial_overlap_3d}}}
-  - {name: ours-robust-sg, config: point_to_plane_robust, backend: small_gicp,
-     by_dataset: {"bunny*": {config: partial_overlap_3d}}}
   - {name: ours-gicp, config: gicp, by_dataset: {"bunny*": {options: *bunny_gicp}}}
   - {name: ours-gicp-o3d, config: gicp, backend: open3d, by_dataset: {"bunny*": {options: *bunny_gicp}}}
   - {name: ours-gicp-sg, config: gicp, backend: small_gicp, by_dataset: {"bunny*": {options: *bunny_gicp}}}
