@@ -17,8 +17,8 @@ Workloads
 Methods
 -------
 * ``none``: ``ICP(cfg).register(src, tgt, init)``; no inspector (the loop skips every hook).
-* ``null``: the same with ``inspector=NullInspector()``: the loop builds an ``IterationState`` (and the
-  uncentred pose) every iteration and calls three empty hooks.
+* ``null``: the same with ``inspector=NullInspector()``. ``ICP`` recognises the null inspector and
+  drops it, so the loop builds no ``IterationState`` for it (the model below then counts 0 us).
 * ``rerun`` (information only): ``RerunInspector`` logging into one recording written to a temporary
   ``.rrd`` (a fresh inspector per registration, all on the same timelines, built outside the timer).
 
@@ -158,7 +158,8 @@ def run_workload(name: str, pairs: list[tuple], cfg, repeats: int, methods: list
                 if m == "none":
                     iters[p] = n_it
     medians = {m: np.median(t, axis=1) for m, t in times.items()}
-    hook = hook_seconds(pairs[0][0].dim)
+    # ICP drops a NullInspector at construction, so the loop then does no per-iteration hook work
+    hook = 0.0 if ICP(cfg, inspector=NullInspector()).inspector is None else hook_seconds(pairs[0][0].dim)
     out = {"workload": name, "pairs": len(pairs), "repeats": repeats, "iterations": iters.tolist(), "methods": {},
            "hook_us": hook * 1e6, "modelled_null_ratio": 1.0 + med(hook * iters / medians["none"])}
     for m in methods:
