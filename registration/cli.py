@@ -271,6 +271,9 @@ def study(
     scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address (tcp://host:8786): run the study "
                                                   "on that cluster.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+    rerun: Annotated[Path | None, typer.Option(help="Also record our methods' registrations into one .rrd "
+                                               "(replayed in this process; use --limit for big studies).")] = None,
+    rerun_spawn: Annotated[bool, typer.Option("--rerun-spawn", help="Open the Rerun viewer on it.")] = False,
 ) -> None:
     """Run a comparison study (resumable: finished runs are kept) and write its tables, summary and plots."""
     from .studies import load_study, run_study
@@ -279,6 +282,12 @@ def study(
     try:
         out = output if output is not None else Path("docs") / "studies" / load_study(study_yaml).name
         df = run_study(study_yaml, out, limit=limit, workers=workers, scheduler=scheduler, progress=not quiet)
+        if rerun is not None or rerun_spawn:
+            from .studies.record import record_study
+
+            n = record_study(study_yaml, rerun, limit=limit, spawn=rerun_spawn)
+            if not quiet:
+                typer.echo(f"recorded {n} registrations" + (f" to {rerun}" if rerun else ""))
     except RegistrationError as exc:
         _fail(str(exc))
     except (OSError, TimeoutError) as exc:  # e.g. no Dask scheduler at that address

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import struct
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -287,3 +288,20 @@ def test_plot_from_the_cli_json(tmp_path):
     assert a.stat().st_size > 5_000 and png_size(a) == (640, 400)
     b = plot_result(payload, src, tgt, path=tmp_path / "from_json_clouds.png", width=800, height=700)
     assert b.stat().st_size > 5_000 and png_size(b) == (800, 700)
+
+
+def test_study_recording_has_a_pair_per_run(tmp_path):
+    """`registration study --rerun`: our methods' runs of a reduced study, one recording, a pair each."""
+    from registration.studies import load_study
+    from registration.studies.harness import expand_runs
+    from registration.studies.record import record_study
+
+    study_yaml = Path(__file__).parents[1] / "studies" / "aces_2d.yaml"
+    path = tmp_path / "study.rrd"
+    n = record_study(study_yaml, path, limit=1)
+    ours = [s for s in expand_runs(load_study(study_yaml), 1) if "baseline" not in s["method"]]
+    assert n == len(ours) > 0
+    rec = Recording(path)
+    pairs = {e.split("/")[1] for e in rec.entities if e.startswith("pairs/")}
+    assert len(pairs) == n
+    assert len(rec.rows(f"{ri.ENTITY_STUDY}/iterations", "scalars", ri.TIMELINE_PAIR)) == n

@@ -402,6 +402,13 @@ def _base_row(spec: dict) -> dict:
     }
 
 
+def initial_guess(spec: dict, pair) -> tuple[np.ndarray, np.ndarray]:
+    """The run's perturbation ``D`` and initial guess ``T_nominal @ D`` (orthonormalised)."""
+    lv = spec["level"]
+    D = perturbation(pair.dim, Level(lv["name"], lv["translation"], lv["rotation_deg"]), spec["seed"])
+    return D, orthonormalize(pair.T_nominal @ D)
+
+
 def execute_run(spec: dict) -> dict:
     """Run one registration of a study and return its table row (picklable; runs in any worker).
 
@@ -416,7 +423,7 @@ def execute_run(spec: dict) -> dict:
         The row: identifiers, initial and final errors, success, iterations, time, convergence,
         quality verdict and degeneracy figures, status and error message.
     """
-    ds, m, lv = spec["dataset"], spec["method"], spec["level"]
+    ds, m = spec["dataset"], spec["method"]
     row = _base_row(spec)
     try:
         pair = load_pair(ds, spec["pair"])
@@ -424,9 +431,7 @@ def execute_run(spec: dict) -> dict:
         row.update(status="error", error=f"loading: {type(exc).__name__}: {exc}".splitlines()[0])
         return row
     dim = pair.dim
-    level = Level(lv["name"], lv["translation"], lv["rotation_deg"])
-    D = perturbation(dim, level, spec["seed"])
-    init = orthonormalize(pair.T_nominal @ D)
+    D, init = initial_guess(spec, pair)
     row["init_t_err"], row["init_r_err_deg"] = pose_error(init, pair.T_truth)
     row["n_source"], row["n_target"] = len(pair.source), len(pair.target)
     threads = int(spec.get("threads", 1))

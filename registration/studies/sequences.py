@@ -291,12 +291,12 @@ def load_sequence(spec: dict, limit: int | None = None) -> Sequence:
 
 
 # ----------------------------------------------------------------------------- running
-def _scan_to_scan(seq: Sequence, method: dict, init_mode: str, threads: int) -> tuple[list, dict]:
+def _scan_to_scan(seq: Sequence, method: dict, init_mode: str, threads: int, inspector=None) -> tuple[list, dict]:
     d = seq.dim
     poses = [np.eye(d + 1)]
     prev = np.eye(d + 1)
     stats = {"n_failed": 0, "iterations": [], "quality_passed": 0}
-    icp = None if "baseline" in method else ICP(our_config(method, threads))
+    icp = None if "baseline" in method else ICP(our_config(method, threads), inspector=inspector)
     for k in range(1, len(seq.frames)):
         if init_mode == "odometry" and seq.odometry is not None:
             guess = lie.inverse(seq.odometry[k - 1]) @ seq.odometry[k]
@@ -307,6 +307,8 @@ def _scan_to_scan(seq: Sequence, method: dict, init_mode: str, threads: int) -> 
         guess = orthonormalize(guess)
         try:
             if icp is not None:
+                if inspector is not None:  # one recording, a timeline per frame
+                    inspector.start_pair(f"{method['name']}/frame{k:05d}")
                 res = icp.register(seq.frames[k], seq.frames[k - 1], init=guess)
                 T = res.T_target_source
                 stats["iterations"].append(res.iterations)
