@@ -35,6 +35,7 @@ from ..preprocess import (
 )
 from ..quality import analyse_degeneracy, covariance_from_hessian, evaluate_gates
 from ..solvers import SOLVERS, Pairs, make_prior
+from ..solvers.gicp import inv_sym
 from ..types import Cloud, IterationRecord, RegistrationError, Result
 from ..viz.inspector import IterationState, NullInspector
 from ..weighting import kernel_weights, mad_scale, normal_gate, trim
@@ -196,7 +197,7 @@ class ICP:
             C = tgt.covariances[tidx] + R @ src.covariances[sel] @ R.T
             # a tiny ridge keeps user-supplied singular covariances (exact planes) invertible;
             # our plane-regularised ones (eigenvalues eps, 1, 1) are far from it
-            info = np.linalg.inv(C + 1e-9 * np.eye(d))
+            info = inv_sym(C + 1e-9 * np.eye(d))
         normals = tgt.normals[tidx] if self.solver.needs_normals else None
         return Pairs(src_t[sel], tgt.points[tidx], normals, info)
 
