@@ -141,7 +141,7 @@ def test_gicp_reaches_our_pose(corner, backend):
 def test_open3d_kernels_are_ours(corner, kernel):
     """With a fixed scale, Open3D's kernel reaches our IRLS fixed point (checks GMLoss(k = c^2))."""
     src, tgt, _ = corner
-    kw = dict(variant="point_to_plane", kernel=kernel, kernel_scale=0.002, max_iterations=100, **TIGHT)
+    kw = dict(variant="point_to_plane", kernel=kernel, kernel_scale=0.002, max_iterations=100, normal_k=7, **TIGHT)
     et, er = pose_errors(reg.align(src, tgt, backend="open3d", **kw).T_target_source,
                          reg.align(src, tgt, backend="native", **kw).T_target_source)
     assert et < 1e-5 and er < 1e-5, (kernel, et, er)

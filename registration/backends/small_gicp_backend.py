@@ -54,6 +54,7 @@ import os
 import numpy as np
 import small_gicp
 
+from ..config.schema import neighbours
 from ..icp import criteria
 from ..icp.loop import LevelOutcome
 from ..types import RegistrationError
@@ -139,7 +140,7 @@ def run_level(icp, level_index: int, level, source, target, T: np.ndarray) -> Le
     threads = int(cfg.threads or os.cpu_count() or 1)
     T = np.asarray(T, dtype=np.float64)
     typ = _TYPES[cfg.variant]
-    k = cfg.normal_k
+    k = neighbours(cfg, 3, level.voxel_size is not None)
     tgt = small_gicp.PointCloud(target.points)  # copies into small_gicp's own (N, 4) storage
     src = small_gicp.PointCloud(source.points)
     tree = small_gicp.KdTree(tgt, threads)

@@ -108,7 +108,10 @@ class ICPConfig(_Strict):
     normals: Literal["auto", "scan", "pca"] = Field(
         "auto", description="Target normals: from scan neighbours, from a PCA of k neighbours, or auto."
     )
-    normal_k: int = Field(7, ge=3, le=100, description="Neighbours for PCA normals.")
+    normal_k: int | None = Field(
+        None, ge=3, le=100,
+        description="Neighbours for normals and GICP covariances (None: 7; 15 for raw, not voxelised, 3D).",
+    )
     min_linearity: float = Field(
         0.0, ge=0, le=1, description="Drop target points whose PCA neighbourhood is less line/plane-like."
     )
@@ -140,6 +143,21 @@ class ICPConfig(_Strict):
         elif self.voxel_size is not None and self.voxel_size <= 0:
             raise ValueError("voxel_size must be > 0")
         return self
+
+
+def neighbours(cfg: ICPConfig, dim: int, voxelised: bool) -> int:
+    """The neighbourhood size for normals / covariances: ``cfg.normal_k``, else 7, or 15 for a raw
+    (not voxel-downsampled) 3D cloud.
+
+    Raw 3D scans need more: on a spinning LiDAR at full resolution the 7 nearest neighbours of a
+    point lie on its own scan ring (a line), whose PCA normal is arbitrary; with 7, point-to-plane
+    on the full-resolution lidar pair stopped 0.50 m off, with 10 it ends 1.4 cm off, with 15
+    0.5 cm. After voxel downsampling (0.25 m) 7 neighbours are better: 15 span so large an area
+    that normals blur (single-level GICP from the identity then fails on that pair).
+    """
+    if cfg.normal_k is not None:
+        return cfg.normal_k
+    return 15 if (dim == 3 and not voxelised) else 7
 
 
 # The recommended configuration of each variant: what a user who names only the variant gets.

@@ -67,9 +67,11 @@ class KDTreeMatcher:
         threads = self.threads or (-1 if n >= _PARALLEL_FROM else 1)
         if self.sg_tree is not None:
             nt = threads if threads > 0 else 2
-            idx, d2 = self.sg_tree.batch_nearest_neighbor_search(query, nt)
-            idx = np.asarray(idx, dtype=np.int64)
-            dist = np.sqrt(np.asarray(d2, dtype=np.float64))
+            # batch_knn_search returns arrays (batch_nearest_neighbor_search returns Python lists,
+            # 30 % slower at 6k points); indices come as uint64 with -1 for "none"
+            idx, d2 = self.sg_tree.batch_knn_search(query, 1, nt)
+            idx = idx[:, 0].astype(np.int64)
+            dist = np.sqrt(d2[:, 0])
             if max_distance is not None:
                 far = ~(dist <= max_distance)
                 dist[far] = np.inf

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import lie
-from ..config.schema import ICPConfig
+from ..config.schema import ICPConfig, neighbours
 from ..correspondences import make_matcher, mutual_mask
 from ..preprocess import (
     centroid,
@@ -125,7 +125,7 @@ class ICP:
         centred.setflags(write=False)  # fresh array: the Cloud takes it without a copy
         return _Prepared(cloud.with_(points=centred), c, n_drop + n_crop + n_out)
 
-    def _features(self, cloud: Cloud, want_normals: bool, want_cov: bool) -> Cloud:
+    def _features(self, cloud: Cloud, want_normals: bool, want_cov: bool, voxelised: bool = False) -> Cloud:
         """Normals (target of point-to-line/plane, both clouds for the normal gate) and covariances."""
         cfg = self.cfg
         changes = {}
@@ -136,18 +136,18 @@ class ICP:
                     raise RegistrationError("normals='scan' needs an ordered scan; use normals='pca'")
                 normals, quality = scan_normals(cloud)
             elif cloud.dim == 3 and cfg.min_linearity == 0.0:
-                normals, quality = o3d_normals(cloud.points, cfg.normal_k), None
+                normals, quality = o3d_normals(cloud.points, neighbours(cfg, 3, voxelised)), None
             else:
-                normals, quality = pca_normals(cloud.points, cfg.normal_k)
+                normals, quality = pca_normals(cloud.points, neighbours(cfg, cloud.dim, voxelised))
             changes["normals"] = normals
             if cfg.min_linearity > 0.0 and quality is not None:
                 cloud = cloud.with_(**changes).select(quality >= cfg.min_linearity)
                 changes = {}
         if want_cov and cloud.covariances is None:
             if cloud.dim == 3:
-                changes["covariances"] = o3d_gicp_covariances(cloud.points, cfg.normal_k)
+                changes["covariances"] = o3d_gicp_covariances(cloud.points, neighbours(cfg, 3, voxelised))
             else:
-                changes["covariances"] = gicp_covariances(cloud.points, cfg.normal_k)
+                changes["covariances"] = gicp_covariances(cloud.points, neighbours(cfg, cloud.dim, voxelised))
         return cloud.with_(**changes) if changes else cloud
 
     def _level_clouds(self, src: Cloud, tgt: Cloud, level: Level, cache: dict) -> tuple[Cloud, Cloud]:
@@ -164,7 +164,7 @@ class ICP:
                     )
                 s = self.solver
                 want_normals = (is_target and s.needs_normals) or self.cfg.normal_gate_deg is not None
-                pair.append(self._features(c, want_normals, s.needs_covariances))
+                pair.append(self._features(c, want_normals, s.needs_covariances, key is not None))
             cache[key] = tuple(pair)
         s_l, t_l = cache[key]
         return stride(s_l, level.stride), stride(t_l, level.stride)

@@ -1,0 +1,794 @@
+"""3D speed benchmark of ``registration`` against Open3D, small_gicp and KISS-ICP, with the issue's target ratios.
+
+Run: ``cd /work/main && .venv/bin/python scripts/bench_3d.py`` (about 5-8 min on 2 cores;
+``--quick`` for a < 60 s smoke run: lidar-0.25 and sim-0.25 only, 2 repeats; ``--help`` for options).
+Nothing is written; everything is printed. The script re-executes itself once with
+``OMP_NUM_THREADS`` / ``OPENBLAS_NUM_THREADS`` / ``MKL_NUM_THREADS`` = ``--threads`` (BLAS reads
+them at import), sets ``open3d.utility.set_max_threads(--threads)`` (Open3D ignores
+``OMP_NUM_THREADS``), and passes the same count to small_gicp (``num_threads``), KISS-ICP
+(``max_num_threads``) and our configs (``threads``). Default: 2 threads for everyone.
+
+Workloads (x_target = T x_source; errors are those of ``T_ref^-1 T_est``: translation norm in m,
+rotation angle in degrees)
+-----------------------------------------------------------------------------------------------
+* ``lidar-0.25`` / ``lidar-0.5`` / ``lidar-full``: the bundled real pair (``tests/data/lidar-pair``,
+  read with ``registration.io.load_cloud``), reference ``T_target_source.txt``, voxel 0.25 m,
+  0.5 m, or no downsampling. The 5,107 / 5,032 (0, 0, 0) "no return" points of source / target
+  stay in the clouds we hand to ``ICP.register`` (its preparation drops them, inside our prepare
+  time); for the peers called directly the same test (``|p|^2 > 0`` and finite) runs inside their
+  timed prepare. NB: this reference is itself uncertain: it differs from the pair's
+  ``fast_gicp_relative.txt`` by 19 mm / 0.23 deg, and every method lands 0.1-0.4 deg from it, so
+  errors below that level do not rank methods on the real pair.
+* ``sim-0.25``: ``registration.simulate.lidar_pair(seed, beams=64, cols=1800)``: a simulated
+  HDL-64-like pair (~113k points each, 1 cm range noise) 1.0 m / 0.2 m / 2 deg apart with an
+  *exact* ground truth, voxel ``--sim-voxel`` (0.25 m). Accuracy comparisons mean most here.
+* init ``identity`` (default) and/or ``perturbed`` (``--init``): ``T_ref @ exp(xi)`` with
+  xi = (5, -3, 2 cm, 0.5, -0.3, 1.0 deg).
+
+Methods (the ICP objects, loaded clouds and any converted inputs are built outside the timers)
+----------------------------------------------------------------------------------------------
+* ``ours native|open3d|small_gicp``: ``ICP(resolve_config(variant=v, voxel_size=..., threads=n,
+  backend=b)).register(source, target, init)`` with the variant's (backend's) recommended
+  defaults, for point_to_point / point_to_plane / gicp; native point_to_plane with
+  ``trim_ratio=0.9, kernel="huber"``; the presets ``configs/point_to_plane.yaml`` and
+  ``configs/gicp.yaml`` (voxels 1 / 0.5 / 0.25 m; on the 0.5 m workload scaled to 2 / 1 / 0.5 m;
+  not run at full resolution, which a voxel list cannot express). The call is timed as a whole
+  (``total``); a subclass of ``ICP`` defined here (no library change, no behaviour change) times
+  the preparation the loop runs, ``ICP._prepare`` (drop invalid points, crop, centre) and
+  ``ICP._level_clouds`` (voxel downsampling, normals, covariances): ``prep``. ``reg = total -
+  prep``: the kd-tree build, the iterations and the final diagnostics. Of ``reg``, ``loop`` is
+  ``ICP._run_level`` (native) or the backend's ``run_level`` (library call plus its conversions
+  and checks), ``diag`` is ``ICP._diagnose`` (one association, Hessian, covariance, degeneracy,
+  quality gates at the final pose), which the peers do not compute.
+* ``direct, our inputs`` (for target 2): exactly the library calls our Open3D / small_gicp
+  backend makes, with the same parameters, on the same prepared (centred, downsampled) points,
+  normals and covariances our preparation produced (prepared outside the timer; Open3D's GICP gets
+  the normals our backend derives from our covariances, its Huber point-to-plane the kernel scale
+  our backend would estimate): Open3D ``PointCloud`` construction + ``registration_icp`` /
+  ``registration_generalized_icp``; small_gicp ``PointCloud`` + ``KdTree`` + ``estimate_normals``
+  / ``estimate_covariances`` + ``align``. ``dT`` in the wrapper table checks it is the same work:
+  the pose difference to our backend's result.
+* ``Open3D`` (legacy pipelines, called as a user would, from the raw points): prepare =
+  ``PointCloud`` + ``voxel_down_sample`` + ``estimate_normals(KNN(--peer-k))`` (target only for
+  point-to-plane; both for GICP, whose covariances Open3D builds from the normals; none for
+  point-to-point); register = ``registration_icp`` point-to-point (gate 0.5 m) / point-to-plane
+  (1.0 m) and ``registration_generalized_icp`` (1.0 m), ``ICPConvergenceCriteria`` defaults
+  (1e-6 / 1e-6) with ``max_iteration=--max-iter``. Legacy results report no iteration count.
+  ``Open3D tensor``: ``o3d.t`` voxel_down_sample + estimate_normals (prepare), ``multi_scale_icp``
+  with one scale at -1 ("as given") point-to-plane (register); only at voxels >= ``--tensor-min-voxel``
+  (its radius search is pathological on dense clouds).
+* ``small_gicp`` (called directly): prepare = ``voxelgrid_sampling`` + ``KdTree`` (+ target
+  ``estimate_normals`` for PLANE_ICP) or ``preprocess_points`` (downsampling, normals and
+  covariances, kd-tree; GICP, VGICP) with ``--peer-k`` neighbours (at full resolution
+  ``PointCloud`` + ``KdTree`` + ``estimate_normals_covariances``); VGICP also builds its
+  ``GaussianVoxelMap(--vgicp-voxel)`` in prepare. register = ``align`` ICP (gate 0.5 m) /
+  PLANE_ICP / GICP (1.0 m) / VGICP (no gate: VGICP ignores it), small_gicp's default epsilons,
+  ``max_iterations=--max-iter``. ``iters`` = ``iterations + 1`` (its field is the 0-based index of
+  the last iteration), as our backend reports it.
+* ``KISS-ICP``: ``KissICP(load_config(None))`` with ``mapping.voxel_size`` = the workload voxel
+  (full resolution: its default 1.0 m), deskewing off, ``max_num_threads=--threads``; the target
+  is registered first (untimed; it seeds the map), then the source (timed); empty timestamps.
+  Its pose convention: ``last_pose`` after f0 = target, f1 = source is the pose of f1 in f0's
+  frame = ``T_target_source``. A perturbed init is given as ``last_delta`` (its initial guess is
+  ``last_pose @ last_delta``). ``prep`` = the invalid-point drop + its ``preprocess`` + ``voxelize``
+  of the source, timed separately right after; ``reg`` = the ``register_frame`` call minus that.
+  It reports no iteration count.
+
+Timing: ``time.perf_counter``; one untimed warm-up run of every method, then ``--repeats``
+repeats (>= 7 for a real measurement); every repeat visits every workload and runs its methods in
+a rotated order (``interleaved``). Tables show medians. ``pts``: source / target points registered.
+Before every timed run the script sleeps ``--settle`` (0.25 s): Open3D's statically linked OpenMP
+runtime keeps its worker threads spinning for ~200 ms after each parallel call, and small_gicp's
+libgomp threads (our kd-tree queries included) starting inside that window ran up to 10x slower
+(measured: small_gicp ICP on lidar-0.25, 12 ms alone, 200 ms right after an Open3D call). The pause
+removes that interference *between* methods; inside one method it stays (our preparation calls
+Open3D for voxels and normals right before our loop's small_gicp kd-tree queries) because a user
+pays it too. On a machine loaded by other processes, 2-thread OpenMP timings scatter widely; the
+target tables also give best-run ratios (fastest run over fastest run).
+
+Targets (measured in this run, one row per workload, PASS / MISS with the figure)
+--------------------------------------------------------------------------------
+(1) our native point_to_plane with trimming + Huber: ``reg`` <= 1.0x the ``reg`` of Open3D's plain
+    ``registration_icp`` point-to-plane, at equal or better accuracy (both errors <= Open3D's +
+    1 mm / 0.01 deg).
+(2) ``reg`` of each Open3D / small_gicp backend configuration <= 1.10x the ``direct, our inputs``
+    call (wrapper overhead, diagnostics included).
+(3) the fastest of our configurations (any backend, variant, preset; ``prep + reg``) whose errors
+    are GICP-class (both <= the worse of small_gicp GICP's and VGICP's on that workload + 1 mm /
+    0.01 deg) is within 1.2x of small_gicp VGICP's ``prep + reg``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from _bench_common import (
+    Output,
+    environment,
+    fmt_ms,
+    interleaved,
+    med,
+    package_versions,
+    pin_thread_env,
+    timed,
+    usable_cores,
+    verdict,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+PAIR_DIR = REPO / "tests/data/lidar-pair"
+VARIANTS = ("point_to_point", "point_to_plane", "gicp")
+PEER_GATE = {"point_to_point": 0.5, "point_to_plane": 1.0, "gicp": 1.0}
+PERTURB = np.array([0.05, -0.03, 0.02, *np.radians([0.5, -0.3, 1.0])])
+ACC_TOL_T, ACC_TOL_R = 0.001, 0.01  # m, deg: "equal accuracy" allowance in targets (1) and (3)
+TARGET_1, TARGET_2, TARGET_3 = 1.0, 1.10, 1.2
+TRIM_HUBER = "ours/native/point_to_plane+trim+huber"
+
+
+# ============================================================================= data
+@dataclass
+class Workload:
+    """One registration problem: raw clouds (as loaded / simulated), reference pose, voxel, init."""
+
+    name: str
+    src_raw: np.ndarray  # (N, 3), may hold (0, 0, 0) no-returns
+    tgt_raw: np.ndarray
+    T_ref: np.ndarray
+    voxel: float | None
+    init_name: str
+    init: np.ndarray
+    src_cloud: object = None  # registration.Cloud of the raw points
+    tgt_cloud: object = None
+
+
+def valid_points(p: np.ndarray) -> np.ndarray:
+    """The points our ``drop_invalid`` keeps (finite, not at the origin), as a fresh writeable array."""
+    s2 = np.einsum("ij,ij->i", p, p)
+    return p[np.isfinite(s2) & (s2 > 0.0)]
+
+
+def _orthonormal(T: np.ndarray) -> np.ndarray:
+    """``T`` with its rotation projected onto SO(3) (the 6-digit reference file is orthogonal to ~4e-8 only,
+    which KISS-ICP's Sophus rejects by aborting the process)."""
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    out = T.copy()
+    out[:3, :3] = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    return out
+
+
+def build_workloads(args) -> tuple[list[Workload], list[tuple[str, str]]]:
+    from registration import Cloud, lie
+    from registration.io import load_cloud
+    from registration.simulate import lidar_pair
+
+    names = args.workloads
+    rows = []
+    raw = {}
+    if any(n.startswith("lidar") for n in names):
+        s = load_cloud(PAIR_DIR / "source.ply")
+        t = load_cloud(PAIR_DIR / "target.ply")
+        T = np.loadtxt(PAIR_DIR / "T_target_source.txt")
+        raw["lidar"] = (s, t, T)
+        zs, zt = len(s) - len(valid_points(s.points)), len(t) - len(valid_points(t.points))
+        rows.append(("lidar pair", f"{len(s)} / {len(t)} points (source / target), of which {zs} / {zt} at (0,0,0)"))
+    if any(n.startswith("sim") for n in names):
+        t0 = time.perf_counter()
+        s, t, T = lidar_pair(args.seed, beams=64, cols=1800)
+        raw["sim"] = (Cloud(s), Cloud(t), T)
+        rows.append(("sim pair", f"lidar_pair(seed={args.seed}, beams=64, cols=1800): {len(s)} / {len(t)} points, "
+                                 f"truth 1.0 m / 0.2 m / 2 deg ({time.perf_counter() - t0:.1f} s to simulate)"))
+    wls = []
+    for n in names:
+        kind, _, vox = n.partition("-")
+        voxel = None if vox == "full" else float(args.sim_voxel if kind == "sim" else vox)
+        s, t, T = raw[kind]
+        for init_name in args.inits:
+            init = np.eye(4) if init_name == "identity" else _orthonormal(T @ lie.exp(PERTURB))
+            name = n if kind != "sim" else f"sim-{voxel:g}"
+            wls.append(Workload(name, s.points, t.points, T, voxel, init_name, init, s, t))
+    return wls, rows
+
+
+# ============================================================================= measurement records
+@dataclass
+class Sample:
+    prep: float
+    reg: float
+    T: np.ndarray
+    iters: int | None = None
+    n_src: int | None = None
+    n_tgt: int | None = None
+    loop: float | None = None
+    diag: float | None = None
+    note: str = ""
+
+
+@dataclass
+class Method:
+    key: str
+    group: str
+    label: str
+    run: Callable[[], Sample]
+    samples: list = field(default_factory=list)
+    failed: str | None = None
+    first: Sample | None = None  # the warm-up run: pose, iterations, points (deterministic up to threads)
+
+    def med(self, attr: str) -> float:
+        vals = [getattr(s, attr) for s in self.samples if getattr(s, attr) is not None]
+        return med(vals) if vals else float("nan")
+
+    def total(self) -> float:
+        return med([s.prep + s.reg for s in self.samples]) if self.samples else float("nan")
+
+    def best(self, attr: str = "total") -> float:
+        """The fastest run (least sensitive to a loaded machine)."""
+        if not self.samples:
+            return float("nan")
+        if attr == "total":
+            return min(s.prep + s.reg for s in self.samples)
+        return min(getattr(s, attr) for s in self.samples)
+
+
+def _translation(v: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, 3] = v
+    return T
+
+
+# ============================================================================= ours
+def _timed_icp_class():
+    """A subclass of ``registration.ICP`` that only adds timers around its preparation, loop and diagnostics."""
+    from registration import ICP
+
+    class TimedICP(ICP):
+        def __init__(self, config) -> None:
+            super().__init__(config)
+            self.clock = {"prep": 0.0, "loop": 0.0, "diag": 0.0}
+            if self.backend is not None:
+                self.backend = _TimedBackend(self.backend, self.clock)
+
+        def _tick(self, key, fn, *a):
+            t0 = time.perf_counter()
+            try:
+                return fn(*a)
+            finally:
+                self.clock[key] += time.perf_counter() - t0
+
+        def _prepare(self, cloud, name):
+            return self._tick("prep", super()._prepare, cloud, name)
+
+        def _level_clouds(self, src, tgt, level, cache):
+            return self._tick("prep", super()._level_clouds, src, tgt, level, cache)
+
+        def _run_level(self, *a):
+            return self._tick("loop", super()._run_level, *a)
+
+        def _diagnose(self, *a):
+            return self._tick("diag", super()._diagnose, *a)
+
+    return TimedICP
+
+
+class _TimedBackend:
+    """Stands in for a backend module: times its ``run_level`` into the ICP's clock."""
+
+    def __init__(self, module, clock: dict) -> None:
+        self.module = module
+        self.clock = clock
+
+    def run_level(self, *a):
+        t0 = time.perf_counter()
+        try:
+            return self.module.run_level(*a)
+        finally:
+            self.clock["loop"] += time.perf_counter() - t0
+
+
+def ours_method(key: str, label: str, cfg, wl: Workload, TimedICP) -> Method:
+    icp = TimedICP(cfg)
+
+    def run() -> Sample:
+        for k in icp.clock:
+            icp.clock[k] = 0.0
+        dt, res = timed(icp.register, wl.src_cloud, wl.tgt_cloud, init=wl.init)
+        prep = icp.clock["prep"]
+        return Sample(prep, dt - prep, res.T_target_source, res.iterations if res.iterations >= 0 else None,
+                      res.n_source, res.n_target, icp.clock["loop"], icp.clock["diag"], res.stop_reason)
+
+    group = "ours " + cfg.backend
+    return Method(key, group, label, run)
+
+
+def our_configs(wl: Workload, threads: int):
+    """(key, label, ICPConfig) of every configuration of ours run on ``wl``."""
+    from registration import resolve_config
+
+    def cfg(variant, backend="native", **kw):
+        return resolve_config(variant=variant, backend=backend, voxel_size=wl.voxel, threads=threads, **kw)
+
+    out = [(f"ours/native/{v}", v, cfg(v)) for v in VARIANTS]
+    out.append((TRIM_HUBER, "point_to_plane trim 0.9 + huber", cfg("point_to_plane", trim_ratio=0.9, kernel="huber")))
+    if wl.voxel is not None:
+        for preset in ("point_to_plane", "gicp"):
+            path = REPO / "configs" / f"{preset}.yaml"
+            if math.isclose(wl.voxel, 0.25):
+                out.append((f"ours/native/preset:{preset}", f"preset {preset}.yaml",
+                            resolve_config(config=path, threads=threads)))
+            else:
+                out.append((f"ours/native/preset:{preset}", f"preset {preset}.yaml, voxels x{wl.voxel / 0.25:g}",
+                            resolve_config(config=path, threads=threads,
+                                           voxel_size=[4 * wl.voxel, 2 * wl.voxel, wl.voxel])))
+    for backend in ("open3d", "small_gicp"):
+        out += [(f"ours/{backend}/{v}", v, cfg(v, backend)) for v in VARIANTS]
+    return out
+
+
+# ============================================================================= direct calls on our inputs (target 2)
+def reference_method(cfg, wl: Workload, threads: int) -> Method | None:
+    """The library calls our ``cfg.backend`` makes, on our prepared level clouds, timed alone."""
+    from registration import ICP
+    from registration.icp.multiscale import build_levels
+
+    icp = ICP(cfg)
+    levels = build_levels(cfg)
+    if len(levels) != 1:
+        return None
+    src = icp._prepare(wl.src_cloud, "source")
+    tgt = icp._prepare(wl.tgt_cloud, "target")
+    s_l, t_l = icp._level_clouds(src.cloud, tgt.cloud, levels[0], {})
+    Tc = _translation(-tgt.centroid) @ wl.init @ _translation(src.centroid)
+    back = _translation(tgt.centroid)
+    fwd = _translation(-src.centroid)
+    level = levels[0]
+    dmax = float(level.max_correspondence_distance)
+    v = cfg.variant
+    key = f"ref/{cfg.backend}/{v}"
+    label = f"{v} ({cfg.backend} calls as our backend)"
+    ns, nt = len(s_l), len(t_l)
+
+    if cfg.backend == "open3d":
+        import open3d as o3d
+
+        from registration.backends import open3d_backend as ob
+
+        reg = o3d.pipelines.registration
+        V3 = o3d.utility.Vector3dVector
+        sp = np.array(s_l.points, order="C")
+        tp = np.array(t_l.points, order="C")
+        tn = None if t_l.normals is None else np.array(t_l.normals, order="C")
+        scale = None
+        if v == "point_to_plane" and cfg.kernel != "none":
+            scale = cfg.kernel_scale if cfg.kernel_scale is not None else ob._initial_scale(cfg, s_l, t_l, Tc, dmax)
+            kernel = ob._KERNELS[cfg.kernel](scale * scale if cfg.kernel == "geman_mcclure" else scale)
+        if v == "gicp":
+            fs, ft = ob.plane_normals(np.asarray(s_l.covariances)), ob.plane_normals(np.asarray(t_l.covariances))
+            if fs is None or ft is None:
+                return None
+            sn, tgn, eps = np.array(fs[0], order="C"), np.array(ft[0], order="C"), fs[1]
+
+        def run() -> Sample:
+            t0 = time.perf_counter()
+            crit = reg.ICPConvergenceCriteria(relative_fitness=cfg.cost_tolerance, relative_rmse=cfg.cost_tolerance,
+                                              max_iteration=level.max_iterations)
+            a = o3d.geometry.PointCloud(V3(sp))
+            b = o3d.geometry.PointCloud(V3(tp))
+            if v == "point_to_point":
+                r = reg.registration_icp(a, b, dmax, Tc, reg.TransformationEstimationPointToPoint(False), crit)
+            elif v == "point_to_plane":
+                b.normals = V3(tn)
+                est = (reg.TransformationEstimationPointToPlane() if scale is None
+                       else reg.TransformationEstimationPointToPlane(kernel))
+                r = reg.registration_icp(a, b, dmax, Tc, est, crit)
+            else:
+                a.normals = V3(sn)
+                b.normals = V3(tgn)
+                r = reg.registration_generalized_icp(a, b, dmax, Tc, reg.TransformationEstimationForGeneralizedICP(eps),
+                                                     crit)
+            T = np.asarray(r.transformation)
+            dt = time.perf_counter() - t0
+            return Sample(0.0, dt, back @ T @ fwd, None, ns, nt)
+    else:
+        import small_gicp
+
+        typ = {"point_to_point": "ICP", "point_to_plane": "PLANE_ICP", "gicp": "GICP"}[v]
+        sp, tp, k = s_l.points, t_l.points, cfg.normal_k
+
+        def run() -> Sample:
+            t0 = time.perf_counter()
+            b = small_gicp.PointCloud(tp)
+            a = small_gicp.PointCloud(sp)
+            tree = small_gicp.KdTree(b, threads)
+            if typ == "PLANE_ICP":
+                small_gicp.estimate_normals(b, tree, k, threads)
+            elif typ == "GICP":
+                small_gicp.estimate_covariances(b, tree, k, threads)
+                small_gicp.estimate_covariances(a, small_gicp.KdTree(a, threads), k, threads)
+            r = small_gicp.align(b, a, tree, init_T_target_source=Tc, registration_type=typ,
+                                 max_correspondence_distance=dmax, num_threads=threads,
+                                 max_iterations=level.max_iterations, rotation_epsilon=cfg.rotation_tolerance,
+                                 translation_epsilon=cfg.translation_tolerance)
+            T = np.asarray(r.T_target_source)
+            dt = time.perf_counter() - t0
+            return Sample(0.0, dt, back @ T @ fwd, int(r.iterations) + 1, ns, nt)
+
+    return Method(key, "direct, our inputs", label, run)
+
+
+# ============================================================================= peers called directly
+def open3d_methods(wl: Workload, args) -> list[Method]:
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    V3 = o3d.utility.Vector3dVector
+    k, vox = args.peer_k, wl.voxel
+
+    def prepare(normals_src: bool, normals_tgt: bool):
+        out = []
+        for pts, nrm in ((wl.src_raw, normals_src), (wl.tgt_raw, normals_tgt)):
+            pc = o3d.geometry.PointCloud(V3(valid_points(pts)))
+            if vox is not None:
+                pc = pc.voxel_down_sample(vox)
+            if nrm:
+                pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(k))
+            out.append(pc)
+        return out
+
+    def legacy(v: str) -> Callable[[], Sample]:
+        def run() -> Sample:
+            tp, (a, b) = timed(prepare, v == "gicp", v != "point_to_point")
+            crit = reg.ICPConvergenceCriteria(max_iteration=args.max_iter)
+            t0 = time.perf_counter()
+            if v == "point_to_point":
+                r = reg.registration_icp(a, b, PEER_GATE[v], wl.init, reg.TransformationEstimationPointToPoint(), crit)
+            elif v == "point_to_plane":
+                r = reg.registration_icp(a, b, PEER_GATE[v], wl.init, reg.TransformationEstimationPointToPlane(), crit)
+            else:
+                r = reg.registration_generalized_icp(a, b, PEER_GATE[v], wl.init,
+                                                     reg.TransformationEstimationForGeneralizedICP(), crit)
+            T = np.asarray(r.transformation)
+            dt = time.perf_counter() - t0
+            return Sample(tp, dt, T, None, len(a.points), len(b.points), note=f"fitness {r.fitness:.3f}")
+        return run
+
+    labels = {"point_to_point": "legacy point-to-point", "point_to_plane": "legacy point-to-plane",
+              "gicp": "legacy GICP"}
+    out = [Method(f"o3d/{v}", "Open3D", labels[v], legacy(v)) for v in VARIANTS]
+    if vox is not None and vox >= args.tensor_min_voxel:
+        treg = o3d.t.pipelines.registration
+
+        def tprepare():
+            out_t = []
+            for i, pts in enumerate((wl.src_raw, wl.tgt_raw)):
+                pc = o3d.t.geometry.PointCloud(o3d.core.Tensor(valid_points(pts))).voxel_down_sample(vox)
+                if i == 1:
+                    pc.estimate_normals(max_nn=k)
+                out_t.append(pc)
+            return out_t
+
+        def trun() -> Sample:
+            tp, (a, b) = timed(tprepare)
+            t0 = time.perf_counter()
+            r = treg.multi_scale_icp(a, b, o3d.utility.DoubleVector([-1.0]),
+                                     [treg.ICPConvergenceCriteria(1e-6, 1e-6, args.max_iter)],
+                                     o3d.utility.DoubleVector([PEER_GATE["point_to_plane"]]), o3d.core.Tensor(wl.init),
+                                     treg.TransformationEstimationPointToPlane())
+            T = r.transformation.numpy()
+            dt = time.perf_counter() - t0
+            return Sample(tp, dt, T, int(r.num_iterations), len(a.point.positions), len(b.point.positions))
+
+        out.append(Method("o3d-t/point_to_plane", "Open3D tensor", "multi_scale_icp point-to-plane", trun))
+    return out
+
+
+def small_gicp_methods(wl: Workload, args) -> list[Method]:
+    import small_gicp
+
+    n, k, vox = args.threads, args.peer_k, wl.voxel
+
+    def prepare(typ: str):
+        pts = [valid_points(wl.src_raw), valid_points(wl.tgt_raw)]
+        if typ in ("GICP", "VGICP"):
+            if vox is not None:
+                (a, ta), (b, tb) = (small_gicp.preprocess_points(p, vox, k, n) for p in pts)
+            else:
+                a, b = small_gicp.PointCloud(pts[0]), small_gicp.PointCloud(pts[1])
+                ta, tb = small_gicp.KdTree(a, n), small_gicp.KdTree(b, n)
+                small_gicp.estimate_normals_covariances(a, ta, k, n)
+                small_gicp.estimate_normals_covariances(b, tb, k, n)
+            if typ == "VGICP":
+                vm = small_gicp.GaussianVoxelMap(args.vgicp_voxel)
+                vm.insert(b)
+                return a, vm, None
+            return a, b, tb
+        a, b = ((small_gicp.voxelgrid_sampling(p, vox, n) if vox is not None else small_gicp.PointCloud(p))
+                for p in pts)
+        tb = small_gicp.KdTree(b, n)
+        if typ == "PLANE_ICP":
+            small_gicp.estimate_normals(b, tb, k, n)
+        return a, b, tb
+
+    def make(typ: str, gate: float) -> Callable[[], Sample]:
+        def run() -> Sample:
+            tp, (a, b, tb) = timed(prepare, typ)
+            t0 = time.perf_counter()
+            if typ == "VGICP":
+                r = small_gicp.align(b, a, init_T_target_source=wl.init, num_threads=n, max_iterations=args.max_iter)
+            else:
+                r = small_gicp.align(b, a, tb, init_T_target_source=wl.init, registration_type=typ,
+                                     max_correspondence_distance=gate, num_threads=n, max_iterations=args.max_iter)
+            T = np.asarray(r.T_target_source)
+            dt = time.perf_counter() - t0
+            nt = None if typ == "VGICP" else b.size()
+            return Sample(tp, dt, T, int(r.iterations) + 1, a.size(), nt,
+                          note=f"{r.num_inliers} inliers" + ("" if r.converged else ", not converged"))
+        return run
+
+    return [
+        Method("sg/ICP", "small_gicp", "ICP", make("ICP", PEER_GATE["point_to_point"])),
+        Method("sg/PLANE_ICP", "small_gicp", "PLANE_ICP", make("PLANE_ICP", PEER_GATE["point_to_plane"])),
+        Method("sg/GICP", "small_gicp", "GICP", make("GICP", PEER_GATE["gicp"])),
+        Method("sg/VGICP", "small_gicp", f"VGICP ({args.vgicp_voxel:g} m voxels)", make("VGICP", 0.0)),
+    ]
+
+
+def kiss_method(wl: Workload, args) -> Method:
+    from kiss_icp.config import load_config
+    from kiss_icp.kiss_icp import KissICP
+
+    cfg = load_config(None)
+    cfg.mapping.voxel_size = float(wl.voxel) if wl.voxel is not None else cfg.mapping.voxel_size
+    cfg.registration.max_num_threads = args.threads
+    cfg.data.deskew = False
+    tgt = valid_points(wl.tgt_raw)
+    empty = np.empty(0)
+
+    def run() -> Sample:
+        kiss = KissICP(cfg)
+        kiss.register_frame(tgt, empty)
+        if wl.init_name != "identity":
+            kiss.last_delta = wl.init.copy()
+        t0 = time.perf_counter()
+        src = valid_points(wl.src_raw)
+        t_drop = time.perf_counter() - t0
+        t_rf, (_, used) = timed(kiss.register_frame, src, empty)
+        T = np.array(kiss.last_pose)
+        t0 = time.perf_counter()
+        kiss.voxelize(kiss.preprocessor.preprocess(src, empty, np.eye(4)))
+        t_pv = time.perf_counter() - t0
+        return Sample(t_drop + t_pv, t_rf - t_pv, T, None, len(used), None,
+                      note=f"voxel {cfg.mapping.voxel_size:g} m (map {cfg.mapping.voxel_size / 2:g} m)")
+
+    return Method("kiss", "KISS-ICP", "register_frame (2nd frame)", run)
+
+
+def build_methods(wl: Workload, args, TimedICP) -> list[Method]:
+    ms = []
+    for key, label, cfg in our_configs(wl, args.threads):
+        ms.append(ours_method(key, label, cfg, wl, TimedICP))
+        if cfg.backend != "native":
+            ref = reference_method(cfg, wl, args.threads)
+            if ref is not None:
+                ms.append(ref)
+    ms += open3d_methods(wl, args)
+    ms += small_gicp_methods(wl, args)
+    if not args.no_kiss:
+        ms.append(kiss_method(wl, args))
+    return ms
+
+
+# ============================================================================= the run
+def measure(wls: list[Workload], args, out: Output) -> dict[str, list[Method]]:
+    TimedICP = _timed_icp_class()
+    methods = {}
+    for wl in wls:
+        ms = build_methods(wl, args, TimedICP)
+        for m in ms:  # warm-up (untimed); a method that fails is reported and skipped
+            try:
+                m.first = m.run()
+            except Exception as exc:  # noqa: BLE001 -- report any library failure as a row, keep measuring
+                m.failed = f"{type(exc).__name__}: {' '.join(str(exc).split())[:120]}"
+        methods[f"{wl.name}|{wl.init_name}"] = ms
+    t_warm = time.perf_counter()
+    for rep in range(args.repeats):
+        for wi, wl in enumerate(wls):
+            ms = [m for m in methods[f"{wl.name}|{wl.init_name}"] if m.failed is None]
+            for m in interleaved(ms, rep, wi):
+                if args.settle > 0:
+                    time.sleep(args.settle)  # let the previous method's OpenMP threads stop spinning
+                m.samples.append(m.run())
+        if rep == 0:
+            est = (time.perf_counter() - t_warm) * args.repeats
+            out.note(f"repeat 1 of {args.repeats} took {time.perf_counter() - t_warm:.1f} s "
+                     f"(all repeats: ~{est:.0f} s)")
+    return methods
+
+
+# ============================================================================= the report
+def _errors(m: Method, wl: Workload) -> tuple[float, float]:
+    from registration.evaluation import pose_error
+
+    if m.first is None or not np.all(np.isfinite(m.first.T)):
+        return float("nan"), float("nan")
+    return pose_error(m.first.T, wl.T_ref)
+
+
+def _fe(x: float, nd: int = 4) -> str:
+    return "nan" if not np.isfinite(x) else f"{x:.{nd}f}"
+
+
+def report(out: Output, wls: list[Workload], methods: dict[str, list[Method]]) -> None:
+    from registration.evaluation import pose_error
+
+    t1_rows, t2_rows, t3_rows = [], [], []
+    for wl in wls:
+        ms = methods[f"{wl.name}|{wl.init_name}"]
+        by = {m.key: m for m in ms}
+        err = {m.key: _errors(m, wl) for m in ms}
+        rows = []
+        for m in ms:
+            if m.failed is not None:
+                rows.append([m.group, m.label, "-", "-", "-", "-", "-", "-", "-", "-", "-", "failed: " + m.failed])
+                continue
+            f = m.first
+            pts = f"{f.n_src if f.n_src is not None else '-'} / {f.n_tgt if f.n_tgt is not None else '-'}"
+            et, er = err[m.key]
+            rows.append([m.group, m.label, fmt_ms(m.med("prep")), fmt_ms(m.med("reg")), fmt_ms(m.med("loop")),
+                         fmt_ms(m.med("diag")), fmt_ms(m.total()), "-" if f.iters is None else str(f.iters),
+                         _fe(et), _fe(er), pts, f.note])
+        ie = pose_error(wl.init, wl.T_ref)
+        out.table(f"{wl.name}, init {wl.init_name} (init error {ie[0]:.3f} m / {ie[1]:.3f} deg)",
+                  ["group", "method", "prep ms", "reg ms", "loop ms", "diag ms", "total ms", "iters", "err t [m]",
+                   "err r [deg]", "pts src / tgt", "stop / note"], rows,
+                  caption="medians over repeats; reg = total - prep; loop and diag are parts of reg (ours only); "
+                          "errors and iterations of the warm-up run.")
+        tag = f"{wl.name} {wl.init_name}"
+
+        def ok(k: str, by=by) -> bool:
+            return k in by and by[k].failed is None and bool(by[k].samples)
+
+        # (1)
+        if ok(TRIM_HUBER) and ok("o3d/point_to_plane"):
+            a, b = by[TRIM_HUBER], by["o3d/point_to_plane"]
+            ratio = a.med("reg") / b.med("reg")
+            rmin = a.best("reg") / b.best("reg")
+            (ta, ra), (tb, rb) = err[TRIM_HUBER], err["o3d/point_to_plane"]
+            acc = bool(ta <= tb + ACC_TOL_T and ra <= rb + ACC_TOL_R)
+            v = "PASS" if ratio <= TARGET_1 and acc else "MISS"
+            why = [] if v == "PASS" else (["time"] if ratio > TARGET_1 else []) + ([] if acc else ["accuracy"])
+            t1_rows.append([tag, "trim+huber vs Open3D p2plane", f"{fmt_ms(a.med('reg'))} / {fmt_ms(b.med('reg'))}",
+                            f"{ratio:.2f}x", f"{rmin:.2f}x", f"{_fe(ta)} / {_fe(tb)}", f"{_fe(ra)} / {_fe(rb)}",
+                            f"{fmt_ms(a.total())} / {fmt_ms(b.total())}",
+                            f"{v} ({ratio:.2f}x{', ' + ' + '.join(why) if why else ''})"])
+        # (2)
+        for backend in ("open3d", "small_gicp"):
+            for var in VARIANTS:
+                ko, kr = f"ours/{backend}/{var}", f"ref/{backend}/{var}"
+                if not (ok(ko) and ok(kr)):
+                    continue
+                a, b = by[ko], by[kr]
+                ratio = a.med("reg") / b.med("reg")
+                rmin = a.best("reg") / b.best("reg")
+                dt_, dr_ = pose_error(a.first.T, b.first.T) if np.all(np.isfinite(a.first.T)) else (np.nan, np.nan)
+                t2_rows.append([tag, f"{backend} {var}", fmt_ms(a.med("reg")), fmt_ms(a.med("loop")),
+                                fmt_ms(a.med("diag")), fmt_ms(b.med("reg")), f"{ratio:.2f}x", f"{rmin:.2f}x",
+                                f"{dt_:.1e} m / {dr_:.1e} deg", f"{verdict(ratio, TARGET_2)} ({ratio:.2f}x)"])
+        # (3)
+        if ok("sg/VGICP") and ok("sg/GICP"):
+            vg = by["sg/VGICP"]
+            thr_t = max(err["sg/VGICP"][0], err["sg/GICP"][0]) + ACC_TOL_T
+            thr_r = max(err["sg/VGICP"][1], err["sg/GICP"][1]) + ACC_TOL_R
+            cands = [m for m in ms if m.key.startswith("ours/") and m.failed is None and m.samples
+                     and err[m.key][0] <= thr_t and err[m.key][1] <= thr_r]
+            for scope, pool in (("any backend", cands), ("native only", [m for m in cands if "/native/" in m.key])):
+                if not pool:
+                    t3_rows.append([tag, scope, f"<= {thr_t:.4f} m / {thr_r:.4f} deg", "none qualifies", "-", "-",
+                                    fmt_ms(vg.total()), "-", "-", "MISS (no GICP-class configuration)"])
+                    continue
+                best = min(pool, key=lambda m: m.total())
+                ratio = best.total() / vg.total()
+                et, er = err[best.key]
+                t3_rows.append([tag, scope, f"<= {thr_t:.4f} m / {thr_r:.4f} deg",
+                                f"{best.group}: {best.label}", f"{_fe(et)} / {_fe(er)}",
+                                f"{fmt_ms(best.med('prep'))} + {fmt_ms(best.med('reg'))}",
+                                f"{fmt_ms(vg.med('prep'))} + {fmt_ms(vg.med('reg'))}",
+                                f"{best.best() / vg.best():.2f}x", f"{best.med('reg') / vg.med('reg'):.2f}x",
+                                f"{verdict(ratio, TARGET_3)} ({ratio:.2f}x)"])
+
+    out.table(f"Target (1): our native point_to_plane (trim 0.9 + Huber) reg <= {TARGET_1:.1f}x Open3D legacy "
+              "point-to-plane reg, at equal or better accuracy",
+              ["workload", "pair", "reg ms ours / O3D", "ratio", "best-run ratio", "err t [m] ours / O3D",
+               "err r [deg] ours / O3D", "prep+reg ms ours / O3D", "verdict"], t1_rows,
+              caption=f"equal accuracy: both errors <= Open3D's + {ACC_TOL_T * 1e3:g} mm / {ACC_TOL_R:g} deg. "
+                      "On lidar-* the reference pose itself is uncertain by ~0.2 deg (see the docstring). "
+                      "Verdicts on the median ratio; best-run ratio = fastest run / fastest run (robust to load).")
+    out.table(f"Target (2): backend reg <= {TARGET_2:.2f}x the same library calls made directly on our prepared inputs",
+              ["workload", "backend variant", "backend reg ms", "of which run_level", "of which diag",
+               "direct ms", "ratio", "best-run ratio", "dT backend vs direct", "verdict"], t2_rows,
+              caption="backend reg = ICP.register - our preparation (includes the diagnostics at the final pose); "
+                      "direct = the backend's library calls alone (PointCloud construction included).")
+    out.table(f"Target (3): fastest GICP-class configuration of ours (prep + reg) <= {TARGET_3:.1f}x small_gicp VGICP",
+              ["workload", "scope", "GICP-class (err t / r)", "fastest qualifying", "its err t / r",
+               "its prep + reg ms", "VGICP prep + reg ms", "best-run ratio", "reg-only ratio", "verdict"],
+              t3_rows,
+              caption=f"GICP-class: both errors <= the worse of small_gicp GICP's and VGICP's + "
+                      f"{ACC_TOL_T * 1e3:g} mm / {ACC_TOL_R:g} deg on that workload. Verdict on prep + reg "
+                      "(VGICP's voxel map is in its prep).")
+    for title, rows in (("(1)", t1_rows), ("(2)", t2_rows), ("(3)", [r for r in t3_rows if r[1] == "any backend"])):
+        n_pass = sum(r[-1].startswith("PASS") for r in rows)
+        overall = "PASS" if rows and n_pass == len(rows) else "MISS"
+        out.note(f"target {title}: {n_pass}/{len(rows)} rows PASS -> {overall}")
+
+
+# ============================================================================= main
+ALL_WORKLOADS = ("lidar-0.25", "lidar-0.5", "lidar-full", "sim-0.25")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--threads", type=int, default=2, help="threads for every library and BLAS (default 2)")
+    ap.add_argument("--repeats", type=int, default=7, help="timed, interleaved repeats (default 7; use >= 7)")
+    ap.add_argument("--quick", action="store_true",
+                    help="< 60 s smoke run: lidar-0.25 and sim only, 2 repeats, 0.2 s pauses")
+    ap.add_argument("--workloads", default=",".join(ALL_WORKLOADS),
+                    help=f"comma-separated subset of {', '.join(ALL_WORKLOADS)}")
+    ap.add_argument("--init", choices=("identity", "perturbed", "both"), default="identity",
+                    help="initial guess: identity, the ground truth perturbed, or both")
+    ap.add_argument("--sim-voxel", type=float, default=0.25, help="voxel of the simulated pair (m)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the simulated pair")
+    ap.add_argument("--peer-k", type=int, default=10, help="neighbours for the peers' normals / covariances")
+    ap.add_argument("--max-iter", type=int, default=50, help="iteration cap of the peers (ours: 50 per level)")
+    ap.add_argument("--vgicp-voxel", type=float, default=1.0, help="small_gicp VGICP voxel resolution (m)")
+    ap.add_argument("--tensor-min-voxel", type=float, default=0.25,
+                    help="run Open3D tensor multi_scale_icp only at voxels >= this (m)")
+    ap.add_argument("--settle", type=float, default=0.25,
+                    help="pause (s) before every timed run, longer than Open3D's OpenMP spin-wait (default 0.25)")
+    ap.add_argument("--no-kiss", action="store_true", help="skip KISS-ICP")
+    ap.add_argument("--plain", action="store_true", help="plain-text tables even when rich is installed")
+    args = ap.parse_args(argv)
+    pin_thread_env(args.threads)  # re-executes once with the BLAS thread variables set
+    names = [w.strip() for w in args.workloads.split(",") if w.strip()]
+    bad = [w for w in names if w not in ALL_WORKLOADS]
+    if bad:
+        ap.error(f"unknown workload(s) {bad}; choose from {', '.join(ALL_WORKLOADS)}")
+    if args.quick:
+        names = [w for w in names if w not in ("lidar-full", "lidar-0.5")]
+        args.repeats = min(args.repeats, 2)
+        args.settle = min(args.settle, 0.2)
+    args.workloads = names
+    args.inits = ["identity", "perturbed"] if args.init == "both" else [args.init]
+
+    import open3d as o3d
+
+    o3d.utility.set_max_threads(args.threads)
+    out = Output(plain=args.plain)
+    t_start = time.perf_counter()
+    wls, data_rows = build_workloads(args)
+    env = [("cores", usable_cores())] + environment() + package_versions(("open3d", "small_gicp", "kiss-icp"))
+    env += [
+        ("threads", f"{args.threads} for all (open3d.utility.get_max_threads() = {o3d.utility.get_max_threads()}, "
+                    f"OPENBLAS_NUM_THREADS = {os.environ.get('OPENBLAS_NUM_THREADS')})"),
+        ("repeats", f"{args.repeats} timed, interleaved, after 1 warm-up; {args.settle:g} s pause before each timed run"
+                    + ("" if args.repeats >= 7 else "  (fewer than 7: a smoke run, not a measurement)")),
+        ("workloads", ", ".join(f"{w.name}/{w.init_name}" for w in wls)),
+        ("peers", f"{args.peer_k} neighbours, gates 0.5 m (point-to-point) / 1.0 m, cap {args.max_iter} iterations, "
+                  f"VGICP voxel {args.vgicp_voxel:g} m"),
+        *data_rows,
+    ]
+    out.header("bench_3d: registration 3D speed benchmark", env)
+    methods = measure(wls, args, out)
+    report(out, wls, methods)
+    out.note(f"total wall time {time.perf_counter() - t_start:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
