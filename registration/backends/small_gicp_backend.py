@@ -57,55 +57,12 @@ import small_gicp
 from ..config.schema import neighbours
 from ..icp import criteria
 from ..icp.loop import LevelOutcome
-from ..types import RegistrationError
+from .common import check_options, finite_gate
 
 __all__ = ["run_level"]
 
 NAME = "small_gicp"
 _TYPES = {"point_to_point": "ICP", "point_to_plane": "PLANE_ICP", "gicp": "GICP"}
-
-
-def check_options(cfg, dim: int) -> None:
-    """Raise ``RegistrationError`` for an option small_gicp cannot honour.
-
-    Parameters
-    ----------
-    cfg : ICPConfig
-        The run's configuration.
-    dim : int
-        Dimension of the clouds.
-    """
-    where = f"backend={NAME!r}"
-    if dim != 3:
-        raise RegistrationError(f"{where} registers 3D clouds only; use backend='native' for {dim}D data")
-    if cfg.variant not in _TYPES:
-        raise RegistrationError(f"{where} does not support variant={cfg.variant!r}")
-    neutral = (
-        ("mutual", cfg.mutual, False),
-        ("normal_gate_deg", cfg.normal_gate_deg, None),
-        ("trim_ratio", cfg.trim_ratio, 1.0),
-        ("tikhonov", cfg.tikhonov, 0.0),
-        ("correspondence", cfg.correspondence, "kdtree"),
-    )
-    for option, value, off in neutral:
-        if value != off:
-            raise RegistrationError(
-                f"{where} does not support {option}={value!r}; set {option}={off!r} or use backend='native'"
-            )
-    if cfg.kernel != "none":
-        raise RegistrationError(
-            f"{where} does not support kernel={cfg.kernel!r}: small_gicp.align has no robust kernel; "
-            "use kernel='none' or backend='native'"
-        )
-
-
-def _finite_gate(dmax: float | None, src_pts: np.ndarray, tgt_pts: np.ndarray, T: np.ndarray) -> float:
-    if dmax is not None:
-        return float(dmax)
-    lo, hi = src_pts.min(axis=0), src_pts.max(axis=0)
-    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    allp = np.vstack([corners @ T[:3, :3].T + T[:3, 3], tgt_pts.min(axis=0), tgt_pts.max(axis=0)])
-    return float(np.linalg.norm(allp.max(axis=0) - allp.min(axis=0))) * 1.01 + 1.0
 
 
 def run_level(icp, level_index: int, level, source, target, T: np.ndarray) -> LevelOutcome:
@@ -136,7 +93,7 @@ def run_level(icp, level_index: int, level, source, target, T: np.ndarray) -> Le
         For an option small_gicp does not support.
     """
     cfg = icp.cfg
-    check_options(cfg, source.dim)
+    check_options(cfg, source.dim, NAME, (), why=": small_gicp.align has no robust kernel")
     threads = int(cfg.threads or os.cpu_count() or 1)
     T = np.asarray(T, dtype=np.float64)
     typ = _TYPES[cfg.variant]
@@ -155,7 +112,7 @@ def run_level(icp, level_index: int, level, source, target, T: np.ndarray) -> Le
         tree,
         init_T_target_source=T,
         registration_type=typ,
-        max_correspondence_distance=_finite_gate(level.max_correspondence_distance, source.points, target.points, T),
+        max_correspondence_distance=finite_gate(level.max_correspondence_distance, source.points, target.points, T),
         num_threads=threads,
         max_iterations=level.max_iterations,
         rotation_epsilon=cfg.rotation_tolerance,
