@@ -12,6 +12,40 @@ import numpy as np
 from ..types import Cloud, RegistrationError
 
 
+def nearest_candidate(points: np.ndarray, query: np.ndarray, cand: np.ndarray, max_distance: float | None):
+    """For each query point, the nearest of its candidate target points, gated.
+
+    Parameters
+    ----------
+    points : (M, d) array
+        Target points.
+    query : (N, d) array
+        Query points.
+    cand : (N, C) int array
+        Candidate target indices per query (-1: no candidate in that slot).
+    max_distance : float or None
+        Distance gate.
+
+    Returns
+    -------
+    dist, idx : (N,) arrays
+        As ``KDTreeMatcher.match``: ``inf`` / ``-1`` where no candidate is within the gate.
+    """
+    has = cand >= 0
+    diff = points[np.where(has, cand, 0)] - query[:, None, :]
+    d2 = np.einsum("ijk,ijk->ij", diff, diff)
+    d2[~has] = np.inf
+    best = np.argmin(d2, axis=1)
+    rows = np.arange(query.shape[0])
+    dist = np.sqrt(d2[rows, best])
+    idx = cand[rows, best]
+    bound = np.inf if max_distance is None else float(max_distance)
+    miss = ~(dist <= bound)
+    dist[miss] = np.inf
+    idx[miss] = -1
+    return dist, idx
+
+
 class ProjectiveMatcher:
     """Match by beam projection into an ordered 2D target scan.
 
@@ -62,19 +96,7 @@ class ProjectiveMatcher:
         bearing = np.mod(self.sign * (np.arctan2(rel[:, 1], rel[:, 0]) - self.angle_min), 2.0 * np.pi)
         beam = np.rint(bearing / self.inc).astype(np.int64)
         cand = self.table[(beam[:, None] + self.offsets[None, :]) % self.n_circle]  # (N, 2w+1)
-        has = cand >= 0
-        diff = self.points[np.where(has, cand, 0)] - query[:, None, :]
-        d2 = np.einsum("ijk,ijk->ij", diff, diff)
-        d2[~has] = np.inf
-        best = np.argmin(d2, axis=1)
-        rows = np.arange(query.shape[0])
-        dist = np.sqrt(d2[rows, best])
-        idx = cand[rows, best]
-        bound = np.inf if max_distance is None else float(max_distance)
-        miss = ~(dist <= bound)
-        dist[miss] = np.inf
-        idx[miss] = -1
-        return dist, idx
+        return nearest_candidate(self.points, query, cand, max_distance)
 
 
 class SphericalProjectiveMatcher:
@@ -138,17 +160,4 @@ class SphericalProjectiveMatcher:
         rr = r[:, None] + self.dr[None, :]
         inside = (rr >= 0) & (rr < self.rows)
         cand = self.table[np.clip(rr, 0, self.rows - 1), (c[:, None] + self.dc[None, :]) % self.cols]
-        cand = np.where(inside, cand, -1)
-        has = cand >= 0
-        diff = self.points[np.where(has, cand, 0)] - query[:, None, :]
-        d2 = np.einsum("ijk,ijk->ij", diff, diff)
-        d2[~has] = np.inf
-        best = np.argmin(d2, axis=1)
-        rows_ = np.arange(query.shape[0])
-        dist = np.sqrt(d2[rows_, best])
-        idx = cand[rows_, best]
-        bound = np.inf if max_distance is None else float(max_distance)
-        miss = ~(dist <= bound)
-        dist[miss] = np.inf
-        idx[miss] = -1
-        return dist, idx
+        return nearest_candidate(self.points, query, np.where(inside, cand, -1), max_distance)
