@@ -692,6 +692,31 @@ def rows_to_frame(rows: list[dict]):
     return df
 
 
+def resume_and_execute(specs: list[dict], fn, out: Path, workers, scheduler, progress: bool, desc: str):
+    """Run the specs not yet in ``out/runs.jsonl`` with ``fn``, appending each finished row to it.
+
+    Returns
+    -------
+    rows : list of dict
+        Reused and new rows together.
+    n_done, n_todo : int
+        Rows reused from the file, and runs executed now.
+    """
+    results_path = out / RESULTS_FILE
+    done, todo = finished_and_todo(specs, read_results(results_path))
+    rows = list(done)
+    appender = _Appender(results_path)
+    try:
+        def on_row(row):
+            appender(row)
+            rows.append(row)
+
+        execute_all(todo, fn, on_row, workers=workers, scheduler=scheduler, progress=progress, desc=desc)
+    finally:
+        appender.close()
+    return rows, len(done), len(todo)
+
+
 def run_study(study_yaml, output_dir=None, limit: int | None = None, workers: int | None = None,
               scheduler=None, progress: bool = True):
     """Run a study (pairs or sequence), resuming from its results file, and write its report.
@@ -735,20 +760,8 @@ def run_study(study_yaml, output_dir=None, limit: int | None = None, workers: in
     from .report import write_report
 
     specs = expand_runs(study, limit)
-    results_path = out / RESULTS_FILE
-    done, todo = finished_and_todo(specs, read_results(results_path))
-    rows = list(done)
-    appender = _Appender(results_path)
-    try:
-        def on_row(row):
-            appender(row)
-            rows.append(row)
-
-        execute_all(todo, execute_run, on_row, workers=workers, scheduler=scheduler, progress=progress,
-                    desc=study.name)
-    finally:
-        appender.close()
+    rows, n_done, n_todo = resume_and_execute(specs, execute_run, out, workers, scheduler, progress, study.name)
     df = rows_to_frame(rows)
-    df.attrs.update(executed=len(todo), reused=len(done))
+    df.attrs.update(executed=n_todo, reused=n_done)
     write_report(df, study, out)
     return df

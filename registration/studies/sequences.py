@@ -57,16 +57,12 @@ from ..types import Cloud, RegistrationError
 from .baselines import _kiss_config, lift_points, lift_pose, orthonormalize, project_pose, run_baseline
 from .datasets import prepare, resolve_path
 from .harness import (
-    RESULTS_FILE,
     StudyError,
-    _Appender,
     _hash,
-    execute_all,
-    finished_and_todo,
     load_study,
     method_for,
     our_config,
-    read_results,
+    resume_and_execute,
 )
 
 __all__ = ["Sequence", "load_sequence", "run_sequence", "simulate_sequence", "trajectory_metrics",
@@ -540,19 +536,8 @@ def run_sequence(study_yaml, output_dir=None, limit: int | None = None, workers:
                                       | {"dataset": {a: b for a, b in ds.items() if a not in ("_base", "path")}})
             spec["order"] = [di, mi]
             specs.append(spec)
-    results_path = out / RESULTS_FILE
-    done, todo = finished_and_todo(specs, read_results(results_path))
-    rows = list(done)
-    appender = _Appender(results_path)
-    try:
-        def on_row(row):
-            appender(row)
-            rows.append(row)
-
-        execute_all(todo, execute_sequence_run, on_row, workers=workers, scheduler=scheduler, progress=progress,
-                    desc=study.name)
-    finally:
-        appender.close()
+    rows, n_done, n_todo = resume_and_execute(specs, execute_sequence_run, out, workers, scheduler, progress,
+                                              study.name)
     rows.sort(key=lambda r: tuple(r["order"]))
     # trajectory files and plots
     plots: dict = {}
@@ -577,6 +562,6 @@ def run_sequence(study_yaml, output_dir=None, limit: int | None = None, workers:
         _, aligned = trajectory_metrics(seq.reference, poses, seq.timestamps, spec["rpe_delta"])
         plots[name][2][row["method"]] = aligned
     df = pd.DataFrame([{k: v for k, v in r.items() if k not in ("poses", "stamps", "order")} for r in rows])
-    df.attrs.update(executed=len(todo), reused=len(done))
+    df.attrs.update(executed=n_todo, reused=n_done)
     write_sequence_report(df, study, out, plots)
     return df
