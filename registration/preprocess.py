@@ -187,10 +187,59 @@ def remove_statistical_outliers(cloud: Cloud, neighbors: int, std_ratio: float) 
 def voxel_downsample(cloud: Cloud, voxel: float) -> Cloud:
     """Average the points in each ``voxel``-sized cube (square in 2D); per-point fields are dropped.
 
-    Uses Open3D's ``voxel_down_sample`` (2D points are lifted to z = 0 and back).
+    Uses Open3D's ``voxel_down_sample`` (2D points are lifted to z = 0 and back). Open3D returns
+    the voxels in hash order; they are put in Morton (Z-curve) order of their voxel cells
+    (``spatial_order``) so that consecutive points are neighbours in space, which makes every later
+    batch kd-tree query of these points cache-friendly: on the simulated 64-beam pair at 0.25 m
+    (14k points) one small_gicp query fell from 4.0 to 2.8 ms on one thread, 2.4 to 2.2 ms on two.
     """
-    down = np.asarray(_to_o3d(cloud.points).voxel_down_sample(voxel).points)
-    return Cloud(down[:, : cloud.dim].copy())
+    down = np.asarray(_to_o3d(cloud.points).voxel_down_sample(voxel).points)[:, : cloud.dim]
+    return Cloud(np.ascontiguousarray(down[spatial_order(down, voxel)]))
+
+
+def _spread_bits(v: np.ndarray, dim: int) -> np.ndarray:
+    """Spread the low 21 (3D) / 32 (2D) bits of ``v`` so that ``dim`` keys interleave (Morton codes)."""
+    v = v.astype(np.uint64)
+    if dim == 3:
+        v &= np.uint64(0x1FFFFF)
+        for shift, mask in ((32, 0x1F00000000FFFF), (16, 0x1F0000FF0000FF), (8, 0x100F00F00F00F00F),
+                            (4, 0x10C30C30C30C30C3), (2, 0x1249249249249249)):
+            v = (v | (v << np.uint64(shift))) & np.uint64(mask)
+    else:
+        v &= np.uint64(0xFFFFFFFF)
+        for shift, mask in ((16, 0x0000FFFF0000FFFF), (8, 0x00FF00FF00FF00FF), (4, 0x0F0F0F0F0F0F0F0F),
+                            (2, 0x3333333333333333), (1, 0x5555555555555555)):
+            v = (v | (v << np.uint64(shift))) & np.uint64(mask)
+    return v
+
+
+def spatial_order(points: np.ndarray, cell: float) -> np.ndarray:
+    """Permutation putting ``points`` in Morton (Z-curve) order of ``cell``-sized grid cells.
+
+    Parameters
+    ----------
+    points : (N, d) array
+        Points, d = 2 or 3 (any frame, any units).
+    cell : float
+        Grid cell size (same units); scenes wider than 2**21 cells use proportionally larger cells.
+
+    Returns
+    -------
+    (N,) int array
+        Indices such that ``points[order]`` visits the cells along a Z-curve.
+    """
+    n, dim = points.shape
+    if n < 2:
+        return np.arange(n)
+    lo = points.min(axis=0)
+    extent = float((points.max(axis=0) - lo).max())
+    bits = 21 if dim == 3 else 32
+    cell = max(float(cell), extent / (2**bits - 1), 1e-12)
+    q = ((points - lo) / cell).astype(np.int64)
+    key = _spread_bits(q[:, 0], dim)
+    for a in range(1, dim):
+        key |= _spread_bits(q[:, a], dim) << np.uint64(a)
+    return np.argsort(key, kind="stable")
 
 
 def o3d_normals(points: np.ndarray, k: int) -> np.ndarray:
@@ -202,13 +251,34 @@ def o3d_normals(points: np.ndarray, k: int) -> np.ndarray:
     return np.asarray(pc.normals).copy()
 
 
-def o3d_gicp_covariances(points: np.ndarray, k: int, eps: float = 1e-3) -> np.ndarray:
-    """Plane-regularised GICP covariances from Open3D's ``estimate_covariances`` (k neighbours)."""
-    import open3d as o3d
+def plane_covariances(normals: np.ndarray, eps: float = 1e-3) -> np.ndarray:
+    """Plane-regularised GICP covariances ``C = I - (1 - eps) n n^T`` (Segal et al. 2009, sec. 3.2).
 
-    pc = _to_o3d(points)
-    pc.estimate_covariances(o3d.geometry.KDTreeSearchParamKNN(k))
-    C = np.asarray(pc.covariances)
-    _, evecs = np.linalg.eigh(C)
-    lam = np.array([eps, 1.0, 1.0])
-    return np.einsum("nij,j,nkj->nik", evecs, lam, evecs)
+    Parameters
+    ----------
+    normals : (N, 3) array
+        Unit normals (the eigenvector of the smallest eigenvalue of each neighbourhood's covariance).
+    eps : float
+        Variance along the normal relative to the in-plane variance 1.
+
+    Returns
+    -------
+    (N, 3, 3) array
+        ``V diag(eps, 1, 1) V^T`` for the eigenvectors V of each neighbourhood, which only needs the
+        normal: the in-plane eigenvalues are equal, so their eigenvectors do not matter.
+    """
+    n = np.asarray(normals, dtype=np.float64)
+    C = -(1.0 - eps) * (n[:, :, None] * n[:, None, :])
+    C[:, [0, 1, 2], [0, 1, 2]] += 1.0
+    return C
+
+
+def o3d_gicp_covariances(points: np.ndarray, k: int, eps: float = 1e-3) -> np.ndarray:
+    """Plane-regularised GICP covariances from Open3D's normals of k neighbours (``plane_covariances``).
+
+    Same matrices as an eigen-decomposition of Open3D's ``estimate_covariances`` with the
+    eigenvalues replaced by ``(eps, 1, 1)`` (to 2e-7 on the lidar pair: Open3D solves the 3x3
+    eigenproblem in closed form for its normals), in a third of the time: 4.6 + 0.3 ms
+    against 13 ms for 6k points.
+    """
+    return plane_covariances(o3d_normals(points, k), eps)

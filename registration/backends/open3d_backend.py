@@ -65,6 +65,7 @@ import os
 import numpy as np
 import open3d as o3d
 
+from ..config.schema import kernel_scale_floor
 from ..correspondences.kdtree import KDTreeMatcher
 from ..icp import criteria
 from ..icp.loop import LevelOutcome
@@ -139,13 +140,13 @@ def _attach_covariances(source, target, src_o3d, tgt_o3d) -> float:
     return 1e-3
 
 
-def _initial_scale(cfg, source, target, T: np.ndarray, dmax: float) -> float:
+def _initial_scale(cfg, source, target, T: np.ndarray, dmax: float, voxel: float | None = None) -> float:
     """MAD kernel scale of the point-to-plane residuals of the nearest neighbours at pose ``T``."""
     src_t = source.points @ T[:3, :3].T + T[:3, 3]
     _, idx = KDTreeMatcher(target.points, cfg.threads).match(src_t, dmax)
     ok = idx >= 0
     r = np.einsum("ij,ij->i", src_t[ok] - target.points[idx[ok]], target.normals[idx[ok]])
-    return mad_scale(r, cfg.kernel, cfg.kernel_scale_min)
+    return mad_scale(r, cfg.kernel, kernel_scale_floor(cfg, voxel)[1])
 
 
 def _inv3(M: np.ndarray) -> np.ndarray | None:
@@ -237,7 +238,7 @@ def run_level(icp, level_index: int, level, source, target, T: np.ndarray) -> Le
             else:
                 c = cfg.kernel_scale
                 if c is None:
-                    c = _initial_scale(cfg, source, target, T, dmax)
+                    c = _initial_scale(cfg, source, target, T, dmax, level.voxel_size)
                 k = c * c if cfg.kernel == "geman_mcclure" else c
                 est = _reg.TransformationEstimationPointToPlane(_KERNELS[cfg.kernel](k))
             res = _reg.registration_icp(src, tgt, dmax, T, est, crit)

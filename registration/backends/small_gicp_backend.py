@@ -19,19 +19,28 @@ offsets. Its optimum differs from ours (3.6e-5 m on the tests' room corner with 
 panel, 6.5 mm / 0.09 deg on the lidar pair at 0.25 m voxels, both without a kernel); the
 diagnostics at its pose are ours, in the true point-to-plane metric.
 
-Features: small_gicp 1.0.1's Python ``PointCloud`` has no way to take normals or covariances
-from arrays (its ``normals()`` / ``covs()`` return copies; only ``estimate_normals`` /
-``estimate_covariances`` fill them). They are therefore estimated by small_gicp from the same
-points with our ``normal_k`` neighbours: the same PCA of the same k-neighbourhoods, and
-small_gicp regularises covariances to eigenvalues ``(1e-3, 1, 1)`` as we do. On the lidar pair
-they agree with ours to 4e-8 (covariances) and 1e-15 (normal directions). Our own normals and
-covariances are still used for the diagnostics the loop computes at the final pose. (Where the
-target was thinned by ``min_linearity`` the neighbourhoods are those of the thinned cloud.)
+Features (``features``, called by the loop's preparation of each level): small_gicp 1.0.1's
+Python ``PointCloud`` has no way to take normals or covariances from arrays (its ``normals()`` /
+``covs()`` return copies; only ``estimate_normals`` / ``estimate_covariances`` fill them). So for
+this backend small_gicp estimates them, once per level, with our ``normal_k`` neighbours (the same
+PCA of the same k-neighbourhoods; small_gicp regularises covariances to eigenvalues
+``(1e-3, 1, 1)`` as we do: on the lidar pair they agree with Open3D's to 4e-8 for covariances and
+1e-15 for normal directions), and the copies are read back into our ``Cloud`` for the
+diagnostics. The ``PointCloud`` objects, the target ``KdTree`` (and, for VGICP, the target's
+``GaussianVoxelMap``) are kept as the level's handles: ``run_level`` aligns with them and the
+diagnostics reuse the target tree, so nothing is estimated or built twice. (With
+``min_linearity > 0`` our own normals and thinning are used, and ``run_level`` builds its own.)
+
+VGICP: with ``vgicp_resolution`` set (variant ``gicp`` only), the target is a
+``GaussianVoxelMap`` of that cell size built from the target's points and covariances, and the
+source is aligned to it (Koide et al. 2021, "Voxelized GICP"); ``max_correspondence_distance`` is
+passed but VGICP's correspondences are voxel look-ups. The diagnostics at its final pose are those
+of GICP on the finest level's points and covariances (nearest-neighbour pairs), the cost VGICP
+approximates.
 
 Not supported (``RegistrationError`` naming the option, unless neutral): robust kernels
 (``small_gicp.align`` exposes none), mutual check, normal gate, trimming, the Tikhonov prior,
-projective association, 2D clouds. VGICP is not offered: it ignores the correspondence distance
-and needs its own voxel resolution, which ``ICPConfig`` has no field for.
+projective association, 2D clouds.
 
 Stopping
 --------
@@ -43,8 +52,8 @@ inliers -> ``"too_few_correspondences"``; converged -> ``"step_size"``; not conv
 solves in a row that could not lower the error of the current correspondences, i.e. the cost is
 at its minimum (this is what happens on noise-free data once the increment is at rounding
 level). A non-finite pose is never returned: the input pose comes back with ``"backend_nan"``.
-small_gicp returns no correspondences, so ``pairs`` is None and the loop searches once for its
-diagnostics.
+small_gicp returns no correspondences, so ``pairs`` is None and the diagnostics search once, in
+the level's target tree (``LevelOutcome.matcher``).
 """
 
 from __future__ import annotations
@@ -55,17 +64,96 @@ import numpy as np
 import small_gicp
 
 from ..config.schema import neighbours
+from ..correspondences.kdtree import KDTreeMatcher
 from ..icp import criteria
 from ..icp.loop import LevelOutcome
+from ..preprocess import plane_covariances
+from ..types import Cloud
 from .common import check_options, finite_gate
 
-__all__ = ["run_level"]
+__all__ = ["features", "run_level"]
 
 NAME = "small_gicp"
 _TYPES = {"point_to_point": "ICP", "point_to_plane": "PLANE_ICP", "gicp": "GICP"}
 
 
-def run_level(icp, level_index: int, level, source, target, T: np.ndarray) -> LevelOutcome:
+def _threads(cfg) -> int:
+    return int(cfg.threads or os.cpu_count() or 1)
+
+
+def features(icp, cloud: Cloud, want_normals: bool, want_cov: bool, voxelised: bool, is_target: bool):
+    """Normals / covariances of one level's cloud estimated by small_gicp, and its small_gicp objects.
+
+    Parameters
+    ----------
+    icp : ICP
+        The calling registration (its ``cfg``: ``normal_k``, ``threads``, ``vgicp_resolution``).
+    cloud : Cloud
+        The level's prepared, centred 3D cloud (target or source frame, metres).
+    want_normals, want_cov : bool
+        Whether the variant needs normals (target of point-to-plane) / covariances (GICP).
+    voxelised : bool
+        Whether the cloud was voxel-downsampled (chooses the default neighbourhood size).
+    is_target : bool
+        True for the target: its ``KdTree`` (and VGICP voxel map) are built here.
+
+    Returns
+    -------
+    cloud : Cloud
+        ``cloud`` with the normals ``(N, 3)`` / covariances ``(N, 3, 3)`` read back from small_gicp.
+    handle : dict or None
+        ``{"pc": PointCloud, "tree": KdTree or None, "voxelmap": GaussianVoxelMap or None}`` for
+        ``run_level``; None when our own features are needed (``min_linearity > 0``).
+    """
+    cfg = icp.cfg
+    if cloud.dim != 3 or cfg.min_linearity > 0.0:
+        return icp._features(cloud, want_normals, want_cov, voxelised), None
+    n = _threads(cfg)
+    k = neighbours(cfg, 3, voxelised)
+    pc = small_gicp.PointCloud(cloud.points)  # copies into small_gicp's own (N, 4) storage
+    tree = small_gicp.KdTree(pc, n) if (is_target or want_cov) else None
+    changes = {}
+    if want_cov:
+        # one PCA per point fills both; small_gicp's covariance is V diag(1e-3, 1, 1) V^T, i.e.
+        # exactly plane_covariances(normal) (reading ``covs()`` back would cost a Python list of N arrays)
+        small_gicp.estimate_normals_covariances(pc, tree, k, n)
+        normals = pc.normals()[:, :3]
+        if cloud.covariances is None:
+            changes["covariances"] = plane_covariances(normals)
+        if want_normals and cloud.normals is None:
+            changes["normals"] = np.ascontiguousarray(normals)
+    elif want_normals and cloud.normals is None:
+        small_gicp.estimate_normals(pc, tree, k, n)
+        changes["normals"] = np.ascontiguousarray(pc.normals()[:, :3])
+    voxelmap = None
+    if is_target and cfg.variant == "gicp" and cfg.vgicp_resolution is not None:
+        voxelmap = small_gicp.GaussianVoxelMap(cfg.vgicp_resolution)
+        voxelmap.insert(pc)
+    handle = {"pc": pc, "tree": tree if is_target else None, "voxelmap": voxelmap}
+    return (cloud.with_(**changes) if changes else cloud), handle
+
+
+def _own_handles(cfg, source: Cloud, target: Cloud, level) -> tuple[dict, dict]:
+    """small_gicp objects built here, for levels prepared without ``features`` (min_linearity, strides)."""
+    n = _threads(cfg)
+    k = neighbours(cfg, 3, level.voxel_size is not None)
+    typ = _TYPES[cfg.variant]
+    tgt = small_gicp.PointCloud(target.points)
+    src = small_gicp.PointCloud(source.points)
+    tree = small_gicp.KdTree(tgt, n)
+    if typ == "PLANE_ICP":
+        small_gicp.estimate_normals(tgt, tree, k, n)
+    elif typ == "GICP":
+        small_gicp.estimate_covariances(tgt, tree, k, n)
+        small_gicp.estimate_covariances(src, small_gicp.KdTree(src, n), k, n)
+    voxelmap = None
+    if typ == "GICP" and cfg.vgicp_resolution is not None:
+        voxelmap = small_gicp.GaussianVoxelMap(cfg.vgicp_resolution)
+        voxelmap.insert(tgt)
+    return {"pc": src}, {"pc": tgt, "tree": tree, "voxelmap": voxelmap}
+
+
+def run_level(icp, level_index: int, level, source, target, T: np.ndarray, handles=None) -> LevelOutcome:
     """Run one pyramid level with ``small_gicp.align``.
 
     Parameters
@@ -80,12 +168,14 @@ def run_level(icp, level_index: int, level, source, target, T: np.ndarray) -> Le
         The level's prepared, centred 3D clouds.
     T : (4, 4) array
         Centred initial pose.
+    handles : (dict, dict) or None
+        The source's and target's small_gicp objects from ``features``; None: built here.
 
     Returns
     -------
     LevelOutcome
         Final centred pose, ``stop_reason`` (see the module docstring), ``iterations`` as run,
-        no per-iteration records, no pairs.
+        no per-iteration records, no pairs, the target tree as ``matcher``.
 
     Raises
     ------
@@ -94,34 +184,29 @@ def run_level(icp, level_index: int, level, source, target, T: np.ndarray) -> Le
     """
     cfg = icp.cfg
     check_options(cfg, source.dim, NAME, (), why=": small_gicp.align has no robust kernel")
-    threads = int(cfg.threads or os.cpu_count() or 1)
+    n = _threads(cfg)
     T = np.asarray(T, dtype=np.float64)
     typ = _TYPES[cfg.variant]
-    k = neighbours(cfg, 3, level.voxel_size is not None)
-    tgt = small_gicp.PointCloud(target.points)  # copies into small_gicp's own (N, 4) storage
-    src = small_gicp.PointCloud(source.points)
-    tree = small_gicp.KdTree(tgt, threads)
-    if typ == "PLANE_ICP":
-        small_gicp.estimate_normals(tgt, tree, k, threads)
-    elif typ == "GICP":
-        small_gicp.estimate_covariances(tgt, tree, k, threads)
-        small_gicp.estimate_covariances(src, small_gicp.KdTree(src, threads), k, threads)
-    res = small_gicp.align(
-        tgt,
-        src,
-        tree,
+    if handles is None or handles[0] is None or handles[1] is None:
+        handles = _own_handles(cfg, source, target, level)
+    hs, ht = handles
+    opts = dict(
         init_T_target_source=T,
-        registration_type=typ,
         max_correspondence_distance=finite_gate(level.max_correspondence_distance, source.points, target.points, T),
-        num_threads=threads,
+        num_threads=n,
         max_iterations=level.max_iterations,
         rotation_epsilon=cfg.rotation_tolerance,
         translation_epsilon=cfg.translation_tolerance,
     )
+    if ht.get("voxelmap") is not None:
+        res = small_gicp.align(ht["voxelmap"], hs["pc"], **opts)
+    else:
+        res = small_gicp.align(ht["pc"], hs["pc"], ht["tree"], registration_type=typ, **opts)
+    matcher = KDTreeMatcher.from_small_gicp(ht["tree"], len(target), cfg.threads)
     T_new = np.asarray(res.T_target_source)
     n_iter = int(res.iterations) + 1
     if not np.all(np.isfinite(T_new)):
-        return LevelOutcome(T, "backend_nan", [], n_iter, None)
+        return LevelOutcome(T, "backend_nan", [], n_iter, None, matcher)
     if res.num_inliers < 6:
         stop = criteria.TOO_FEW
     elif res.converged:
@@ -130,4 +215,4 @@ def run_level(icp, level_index: int, level, source, target, T: np.ndarray) -> Le
         stop = criteria.MAX_ITERATIONS
     else:
         stop = criteria.COST_CHANGE
-    return LevelOutcome(T_new, stop, [], n_iter, None)
+    return LevelOutcome(T_new, stop, [], n_iter, None, matcher)

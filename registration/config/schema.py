@@ -98,8 +98,13 @@ class ICPConfig(_Strict):
     kernel_scale: float | None = Field(
         None, gt=0, description="Fixed kernel scale (residual units); None re-estimates it by MAD each iteration."
     )
-    kernel_scale_min: float = Field(
-        0.005, ge=0, description="Floor of the MAD-estimated kernel scale (residual units)."
+    kernel_scale_min: float | None = Field(
+        None, ge=0,
+        description="Floor of the MAD kernel scale (residual units). None: 0.005, annealed from voxel/5 on level 1.",
+    )
+    vgicp_resolution: float | None = Field(
+        None, gt=0,
+        description="small_gicp backend, gicp: register to a Gaussian voxel map of this cell size (m), VGICP.",
     )
     # --- solve
     tikhonov: float = Field(
@@ -133,6 +138,8 @@ class ICPConfig(_Strict):
 
     @model_validator(mode="after")
     def _check(self) -> ICPConfig:
+        if self.vgicp_resolution is not None and (self.backend != "small_gicp" or self.variant != "gicp"):
+            raise ValueError("vgicp_resolution needs variant 'gicp' with backend 'small_gicp'")
         if self.kernel == "none" and self.kernel_scale is not None:
             raise ValueError("kernel_scale is set but kernel is 'none'")
         if isinstance(self.voxel_size, list):
@@ -158,6 +165,29 @@ def neighbours(cfg: ICPConfig, dim: int, voxelised: bool) -> int:
     if cfg.normal_k is not None:
         return cfg.normal_k
     return 15 if (dim == 3 and not voxelised) else 7
+
+
+def kernel_scale_floor(cfg: ICPConfig, voxel: float | None) -> tuple[float, float]:
+    """Floors of the MAD kernel scale at a level with voxels of ``voxel`` (m; None: not voxelised).
+
+    Returns ``(start, end)``: the loop's first level anneals its floor from ``start`` to ``end``,
+    halving it every iteration (graduated robustness, as in graduated non-convexity, Yang et al.
+    2020, "GNC for robust spatial perception"); later levels, and the diagnostics, use ``end``.
+    ``end`` is ``cfg.kernel_scale_min`` (default 5 mm); ``start`` is a fifth of the voxel size when
+    that is larger and ``kernel_scale_min`` was not set (else ``end``: no annealing).
+
+    Why: far from the solution the MAD of the many pairs that already fit (the ground) sets a
+    scale of millimetres, and IRLS then treats every wall still a metre from its place as an
+    outlier and crawls (weights ~ c / |r|, an L1 regime). Measured with point-to-plane, trimming 0.9
+    and Huber at 0.25 m voxels on the simulated 64-beam pair (1.0 m / 2 deg initial error): a 5 mm
+    floor took 17 iterations (0.4 mm error), a fixed voxel / 5 floor 8 (but 1.7 mm, and 0.052 deg
+    on the 32-beam test pair against 0.030), annealing from voxel / 5 11 iterations (0.4 mm). On the
+    real lidar pair the MAD scale is above these floors (8 iterations, 12.7 mm, either way).
+    """
+    end = 0.005 if cfg.kernel_scale_min is None else cfg.kernel_scale_min
+    if cfg.kernel_scale_min is not None or voxel is None:
+        return end, end
+    return max(end, voxel / 5.0), end
 
 
 # The recommended configuration of each variant: what a user who names only the variant gets.

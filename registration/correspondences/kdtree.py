@@ -46,6 +46,14 @@ class KDTreeMatcher:
             self.sg_tree = None
             self.tree = cKDTree(target_points, balanced_tree=False, compact_nodes=False)
 
+    @classmethod
+    def from_small_gicp(cls, tree, n_target: int, threads: int | None = None) -> KDTreeMatcher:
+        """A matcher on an existing 3D ``small_gicp.KdTree`` of ``n_target`` points (no rebuild)."""
+        self = cls.__new__(cls)
+        self.n_target, self.threads, self.dim = int(n_target), threads, 3
+        self.sg_tree, self.tree = tree, None
+        return self
+
     def match(self, query: np.ndarray, max_distance: float | None) -> tuple[np.ndarray, np.ndarray]:
         """Nearest target point of each query point.
 

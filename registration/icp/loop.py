@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import lie
-from ..config.schema import ICPConfig, neighbours
+from .._threads import single_blas_thread
+from ..config.schema import ICPConfig, kernel_scale_floor, neighbours
 from ..correspondences import make_matcher, mutual_mask
 from ..preprocess import (
     centroid,
@@ -76,6 +77,9 @@ class LevelOutcome:
         Iterations run (-1 when the backend does not report it).
     pairs : (sel, tidx) or None
         Correspondences at the final pose, when the backend has them (saves a search).
+    matcher : object with ``match(query, max_distance)``, or None
+        A nearest-neighbour index of the level's target the backend already built, for the
+        diagnostics' search when ``pairs`` is None (saves building another).
     """
 
     T: np.ndarray
@@ -83,6 +87,7 @@ class LevelOutcome:
     records: list = field(default_factory=list)
     iterations: int = 0
     pairs: tuple[np.ndarray, np.ndarray] | None = None
+    matcher: object = None
 
 
 class ICP:
@@ -154,7 +159,9 @@ class ICP:
         """The level's clouds: voxel-downsampled (features computed after), then strided."""
         key = level.voxel_size
         if key not in cache:
-            pair = []
+            pair, handles = [], []
+            # a backend may estimate the features itself and keep its own objects (small_gicp)
+            backend_features = getattr(self.backend, "features", None)
             for cloud, is_target in ((src, False), (tgt, True)):
                 c = cloud if key is None else voxel_downsample(cloud, key)
                 if len(c) < lie.dof(c.dim):
@@ -164,8 +171,14 @@ class ICP:
                     )
                 s = self.solver
                 want_normals = (is_target and s.needs_normals) or self.cfg.normal_gate_deg is not None
-                pair.append(self._features(c, want_normals, s.needs_covariances, key is not None))
+                if backend_features is not None:
+                    c, h = backend_features(self, c, want_normals, s.needs_covariances, key is not None, is_target)
+                else:
+                    c, h = self._features(c, want_normals, s.needs_covariances, key is not None), None
+                pair.append(c)
+                handles.append(h)
             cache[key] = tuple(pair)
+            cache[("handles", key)] = tuple(handles)
         s_l, t_l = cache[key]
         return stride(s_l, level.stride), stride(t_l, level.stride)
 
@@ -201,13 +214,13 @@ class ICP:
         normals = tgt.normals[tidx] if self.solver.needs_normals else None
         return Pairs(src_t[sel], tgt.points[tidx], normals, info)
 
-    def _weights(self, r: np.ndarray) -> tuple[np.ndarray, float | None]:
+    def _weights(self, r: np.ndarray, floor: float) -> tuple[np.ndarray, float | None]:
         cfg = self.cfg
         if cfg.kernel == "none":
             return np.ones_like(r), None
         scale = cfg.kernel_scale
         if scale is None:
-            scale = mad_scale(r, cfg.kernel, cfg.kernel_scale_min)
+            scale = mad_scale(r, cfg.kernel, floor)
         return kernel_weights(r, cfg.kernel, scale), scale
 
     # ------------------------------------------------------------------ the loop
@@ -235,6 +248,10 @@ class ICP:
         -------
         Result
         """
+        with single_blas_thread():
+            return self._register(source, target, init, prior_pose, prior_information)
+
+    def _register(self, source, target, init, prior_pose, prior_information) -> Result:
         cfg = self.cfg
         if source.dim != target.dim:
             raise RegistrationError(f"source is {source.dim}D but target is {target.dim}D")
@@ -274,7 +291,18 @@ class ICP:
         outcome = None
         src_l = tgt_l = matcher = None
         levels = build_levels(cfg)
-        for li, level in enumerate(levels):
+        if self.backend is not None and hasattr(self.backend, "run_pyramid"):
+            # a backend that runs the whole coarse-to-fine pyramid itself (Open3D's multi_scale_icp)
+            # gets the prepared full clouds; the diagnostics below still use our finest level
+            outcome = self.backend.run_pyramid(self, levels, src.cloud, tgt.cloud, T)
+            src_l, tgt_l = self._level_clouds(src.cloud, tgt.cloud, levels[-1], cache)
+            T = outcome.T
+            history.extend(outcome.records)
+            n_iter = outcome.iterations
+            levels_to_run = []
+        else:
+            levels_to_run = levels
+        for li, level in enumerate(levels_to_run):
             src_l, tgt_l = self._level_clouds(src.cloud, tgt.cloud, level, cache)
             if self.inspector is not None:
                 self.inspector.on_level(li, src_l, tgt_l, source_centroid=src.centroid, target_centroid=tgt.centroid)
@@ -284,7 +312,11 @@ class ICP:
                                           tgt.centroid, from_c)
             else:
                 matcher = None
-                outcome = self.backend.run_level(self, li, level, src_l, tgt_l, T)
+                if hasattr(self.backend, "features"):  # the level's backend objects (features were for stride 1)
+                    handles = cache[("handles", level.voxel_size)] if level.stride == 1 else None
+                    outcome = self.backend.run_level(self, li, level, src_l, tgt_l, T, handles=handles)
+                else:
+                    outcome = self.backend.run_level(self, li, level, src_l, tgt_l, T)
             T = outcome.T
             history.extend(outcome.records)
             n_iter = -1 if (n_iter < 0 or outcome.iterations < 0) else n_iter + outcome.iterations
@@ -310,6 +342,9 @@ class ICP:
         sel = tidx = None
         if insp is not None:  # centred pose -> T_target_source
             to_world, from_centred = _translation(c_t), lie.inverse(from_c)
+        floor_start, floor_end = kernel_scale_floor(cfg, level.voxel_size)
+        if li > 0:  # later levels start near the solution: no annealing (see kernel_scale_floor)
+            floor_start = floor_end
         for _ in range(level.max_iterations):
             # associate (distance gate inside the search; normal gate, mutual check, trimming)
             src_t, sel, tidx = self._associate(matcher, src_l, tgt_l, T, dmax)
@@ -319,7 +354,7 @@ class ICP:
             pairs = self._pairs(src_l, tgt_l, src_t, sel, tidx, T)
             # weight (IRLS kernel; gates and trimming already removed the zero-weight pairs)
             r = self.solver.residuals(pairs)
-            w, scale = self._weights(r)
+            w, scale = self._weights(r, max(floor_end, floor_start * 0.5 ** len(records)))
             wsum = float(w.sum())
             if wsum <= 0.0:
                 stop = criteria.TOO_FEW
@@ -364,12 +399,14 @@ class ICP:
             src_t = src.points @ T[: src.dim, : src.dim].T + T[: src.dim, src.dim]
         else:
             if matcher is None:
+                matcher = outcome.matcher
+            if matcher is None:
                 matcher = make_matcher(cfg.correspondence, tgt, cfg.projective_window, origin, cfg)
             src_t, sel, tidx = self._associate(matcher, src, tgt, T, level.max_correspondence_distance)
         if sel.size >= 1:
             pairs = self._pairs(src, tgt, src_t, sel, tidx, T)
             r = self.solver.residuals(pairs)
-            w, _ = self._weights(r)
+            w, _ = self._weights(r, kernel_scale_floor(cfg, level.voxel_size)[1])
             inl = w > 0
             H, _ = self.solver.linearize(pairs, w, r)
             n_in = int(inl.sum())
