@@ -221,7 +221,9 @@ class Result:
         ``inf`` when singular.
     rotation_scale : float
         RMS distance (m) of the aligned source inliers from ``linearization_point``: the length
-        that turns radians into metres when eigenvalues are compared.
+        that turns radians into metres when eigenvalues are compared. (Of all the finest level's
+        source points when a backend reports its Hessian but not which points were inliers: the
+        small_gicp backend after convergence; on the lidar pair 15.6 m against 13.9 m.)
     degenerate_directions : (m, k) float array
         Unit twists (rows, in the same coordinates as ``hessian``) along which the problem is
         weakly constrained: scaled eigenvalue below ``degeneracy_threshold`` times the largest.

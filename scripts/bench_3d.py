@@ -278,18 +278,29 @@ def _timed_icp_class():
 
 
 class _TimedBackend:
-    """Stands in for a backend module: times its ``run_level`` into the ICP's clock."""
+    """Stands in for a backend module: times its ``run_level`` / ``run_pyramid`` into the ICP's loop clock.
+
+    ``features`` (a backend estimating a level's normals / covariances itself) is forwarded as is: it
+    runs inside ``_level_clouds``, so it is already counted as preparation.
+    """
 
     def __init__(self, module, clock: dict) -> None:
         self.module = module
         self.clock = clock
+        if hasattr(module, "features"):
+            self.features = module.features
+        if hasattr(module, "run_pyramid"):
+            self.run_pyramid = self._timed(module.run_pyramid)
+        self.run_level = self._timed(module.run_level)
 
-    def run_level(self, *a):
-        t0 = time.perf_counter()
-        try:
-            return self.module.run_level(*a)
-        finally:
-            self.clock["loop"] += time.perf_counter() - t0
+    def _timed(self, fn):
+        def run(*a, **kw):
+            t0 = time.perf_counter()
+            try:
+                return fn(*a, **kw)
+            finally:
+                self.clock["loop"] += time.perf_counter() - t0
+        return run
 
 
 def ours_method(key: str, label: str, cfg, wl: Workload, TimedICP) -> Method:
@@ -307,7 +318,7 @@ def ours_method(key: str, label: str, cfg, wl: Workload, TimedICP) -> Method:
     return Method(key, group, label, run)
 
 
-def our_configs(wl: Workload, threads: int):
+def our_configs(wl: Workload, threads: int, vgicp_voxel: float):
     """(key, label, ICPConfig) of every configuration of ours run on ``wl``."""
     from registration import resolve_config
 
@@ -328,6 +339,8 @@ def our_configs(wl: Workload, threads: int):
                                            voxel_size=[4 * wl.voxel, 2 * wl.voxel, wl.voxel])))
     for backend in ("open3d", "small_gicp"):
         out += [(f"ours/{backend}/{v}", v, cfg(v, backend)) for v in VARIANTS]
+    out.append(("ours/small_gicp/vgicp", f"gicp, vgicp_resolution {vgicp_voxel:g} m",
+                cfg("gicp", "small_gicp", vgicp_resolution=vgicp_voxel)))
     return out
 
 
@@ -343,7 +356,8 @@ def reference_method(cfg, wl: Workload, threads: int) -> Method | None:
         return None
     src = icp._prepare(wl.src_cloud, "source")
     tgt = icp._prepare(wl.tgt_cloud, "target")
-    s_l, t_l = icp._level_clouds(src.cloud, tgt.cloud, levels[0], {})
+    cache: dict = {}
+    s_l, t_l = icp._level_clouds(src.cloud, tgt.cloud, levels[0], cache)
     Tc = _translation(-tgt.centroid) @ wl.init @ _translation(src.centroid)
     back = _translation(tgt.centroid)
     fwd = _translation(-src.centroid)
@@ -399,22 +413,22 @@ def reference_method(cfg, wl: Workload, threads: int) -> Method | None:
         import small_gicp
 
         typ = {"point_to_point": "ICP", "point_to_plane": "PLANE_ICP", "gicp": "GICP"}[v]
-        sp, tp, k = s_l.points, t_l.points, cfg.normal_k
+        # the backend's small_gicp objects, made by its ``features`` during our preparation (not timed
+        # here, as they are not timed in the backend's reg either)
+        hs, ht = cache[("handles", level.voxel_size)]
+        opts = dict(init_T_target_source=Tc, max_correspondence_distance=dmax, num_threads=threads,
+                    max_iterations=level.max_iterations, rotation_epsilon=cfg.rotation_tolerance,
+                    translation_epsilon=cfg.translation_tolerance)
+        if cfg.vgicp_resolution is not None:
+            key += "-vgicp"
+            label = f"gicp, VGICP {cfg.vgicp_resolution:g} m (small_gicp calls as our backend)"
 
         def run() -> Sample:
             t0 = time.perf_counter()
-            b = small_gicp.PointCloud(tp)
-            a = small_gicp.PointCloud(sp)
-            tree = small_gicp.KdTree(b, threads)
-            if typ == "PLANE_ICP":
-                small_gicp.estimate_normals(b, tree, k, threads)
-            elif typ == "GICP":
-                small_gicp.estimate_covariances(b, tree, k, threads)
-                small_gicp.estimate_covariances(a, small_gicp.KdTree(a, threads), k, threads)
-            r = small_gicp.align(b, a, tree, init_T_target_source=Tc, registration_type=typ,
-                                 max_correspondence_distance=dmax, num_threads=threads,
-                                 max_iterations=level.max_iterations, rotation_epsilon=cfg.rotation_tolerance,
-                                 translation_epsilon=cfg.translation_tolerance)
+            if ht["voxelmap"] is not None:
+                r = small_gicp.align(ht["voxelmap"], hs["pc"], **opts)
+            else:
+                r = small_gicp.align(ht["pc"], hs["pc"], ht["tree"], registration_type=typ, **opts)
             T = np.asarray(r.T_target_source)
             dt = time.perf_counter() - t0
             return Sample(0.0, dt, back @ T @ fwd, int(r.iterations) + 1, ns, nt)
@@ -571,7 +585,7 @@ def kiss_method(wl: Workload, args) -> Method:
 
 def build_methods(wl: Workload, args, TimedICP) -> list[Method]:
     ms = []
-    for key, label, cfg in our_configs(wl, args.threads):
+    for key, label, cfg in our_configs(wl, args.threads, args.vgicp_voxel):
         ms.append(ours_method(key, label, cfg, wl, TimedICP))
         if cfg.backend != "native":
             ref = reference_method(cfg, wl, args.threads)
@@ -668,16 +682,18 @@ def report(out: Output, wls: list[Workload], methods: dict[str, list[Method]]) -
                             f"{fmt_ms(a.total())} / {fmt_ms(b.total())}",
                             f"{v} ({ratio:.2f}x{', ' + ' + '.join(why) if why else ''})"])
         # (2)
-        for backend in ("open3d", "small_gicp"):
-            for var in VARIANTS:
-                ko, kr = f"ours/{backend}/{var}", f"ref/{backend}/{var}"
+        pairs2 = [(f"ours/{b_}/{v_}", f"ref/{b_}/{v_}", f"{b_} {v_}") for b_ in ("open3d", "small_gicp")
+                  for v_ in VARIANTS]
+        pairs2.append(("ours/small_gicp/vgicp", "ref/small_gicp/gicp-vgicp", "small_gicp gicp (VGICP)"))
+        for ko, kr, name in pairs2:
+            if True:
                 if not (ok(ko) and ok(kr)):
                     continue
                 a, b = by[ko], by[kr]
                 ratio = a.med("reg") / b.med("reg")
                 rmin = a.best("reg") / b.best("reg")
                 dt_, dr_ = pose_error(a.first.T, b.first.T) if np.all(np.isfinite(a.first.T)) else (np.nan, np.nan)
-                t2_rows.append([tag, f"{backend} {var}", fmt_ms(a.med("reg")), fmt_ms(a.med("loop")),
+                t2_rows.append([tag, name, fmt_ms(a.med("reg")), fmt_ms(a.med("loop")),
                                 fmt_ms(a.med("diag")), fmt_ms(b.med("reg")), f"{ratio:.2f}x", f"{rmin:.2f}x",
                                 f"{dt_:.1e} m / {dr_:.1e} deg", f"{verdict(ratio, TARGET_2)} ({ratio:.2f}x)"])
         # (3)

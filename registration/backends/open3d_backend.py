@@ -45,12 +45,13 @@ neither which nor the iteration count. We therefore return ``iterations=-1`` and
 convergence ourselves with a fixed-point test: the step one more iteration would take at the
 returned pose, computed from Open3D's own final correspondence set (which Open3D computes at the
 final transformation) with the same estimator (Open3D's ``compute_transformation`` for
-point-to-point / point-to-plane; our GICP solver on the same covariances for GICP, the same
-Gauss-Newton system). Below ``translation_tolerance`` and ``rotation_tolerance`` it is reported as
+point-to-point / point-to-plane; for GICP, the Gauss-Newton system of our GICP solver on the
+same covariances, which the loop's diagnostics build at the final pose anyway:
+``LevelOutcome.fixed_point_test``). Below ``translation_tolerance`` and ``rotation_tolerance`` it is reported as
 ``"step_size"`` (converged); otherwise ``"backend"`` (not converged: Open3D stopped on its own
 criterion or its iteration cap while the pose was still moving). The test needs no
 nearest-neighbour search; on the 6k-point lidar level it costs ~0.1 ms for point-to-point and
-point-to-plane and ~1.5 ms for GICP.
+point-to-plane, and nothing extra for GICP.
 A non-finite transformation (Open3D's GICP can return NaN on singular covariances) is never
 returned: the level's input pose comes back with ``stop_reason="backend_nan"``.
 
@@ -69,7 +70,6 @@ from ..config.schema import kernel_scale_floor
 from ..correspondences.kdtree import KDTreeMatcher
 from ..icp import criteria
 from ..icp.loop import LevelOutcome
-from ..solvers.base import solve_increment
 from ..types import RegistrationError
 from ..weighting import mad_scale
 from .common import check_options, finite_gate
@@ -149,44 +149,6 @@ def _initial_scale(cfg, source, target, T: np.ndarray, dmax: float, voxel: float
     return mad_scale(r, cfg.kernel, kernel_scale_floor(cfg, voxel)[1])
 
 
-def _inv3(M: np.ndarray) -> np.ndarray | None:
-    """Inverses of (N, 3, 3) matrices by cofactors (5x faster than ``np.linalg.inv`` here); None if singular."""
-    a, b, c = M[:, 0, 0], M[:, 0, 1], M[:, 0, 2]
-    d, e, f = M[:, 1, 0], M[:, 1, 1], M[:, 1, 2]
-    g, h, i = M[:, 2, 0], M[:, 2, 1], M[:, 2, 2]
-    A, B, C = e * i - f * h, f * g - d * i, d * h - e * g
-    det = a * A + b * B + c * C
-    if not np.all(np.isfinite(det)) or np.any(np.abs(det) <= 1e-300):
-        return None
-    adj = np.stack([A, c * h - b * i, b * f - c * e, B, a * i - c * g, c * d - a * f, C, b * g - a * h,
-                    a * e - b * d], 1)
-    return (adj / det[:, None]).reshape(-1, 3, 3)
-
-
-def _gicp_next_step(source, target, T: np.ndarray, sel: np.ndarray, tidx: np.ndarray) -> np.ndarray | None:
-    """The Gauss-Newton increment of our GICP cost at ``T`` with fixed pairs (same system as ``solvers.gicp``).
-
-    ``H = sum J^T W J``, ``g = sum J^T W e`` with ``J = [I, -[s]x]`` and ``W = (C_q + R C_p R^T)^-1``,
-    as one (6 x 3K) @ (3K x 6) product: 1.6 ms at 6k pairs, against 3.4 ms for the generic einsums.
-    """
-    R = T[:3, :3]
-    n = sel.size
-    CsRt = (source.covariances[sel].reshape(-1, 3) @ R.T).reshape(n, 3, 3)  # C_p R^T
-    RCsRt = (CsRt.transpose(0, 2, 1).reshape(-1, 3) @ R.T).reshape(n, 3, 3)  # (R C_p R^T)^T = R C_p R^T
-    W = _inv3(target.covariances[tidx] + RCsRt)
-    if W is None:
-        return None
-    s = source.points[sel] @ R.T + T[:3, 3]
-    e = s - target.points[tidx]
-    J = np.zeros((n, 3, 6))
-    J[:, 0, 0] = J[:, 1, 1] = J[:, 2, 2] = 1.0
-    J[:, 0, 4], J[:, 0, 5] = s[:, 2], -s[:, 1]  # -[s]x
-    J[:, 1, 3], J[:, 1, 5] = -s[:, 2], s[:, 0]
-    J[:, 2, 3], J[:, 2, 4] = s[:, 1], -s[:, 0]
-    WJ = (W @ J).reshape(-1, 6)
-    return solve_increment(J.reshape(-1, 6).T @ WJ, WJ.T @ e.reshape(-1), None)
-
-
 def run_level(icp, level_index: int, level, source, target, T: np.ndarray) -> LevelOutcome:
     """Run one pyramid level with Open3D's legacy ICP.
 
@@ -260,14 +222,12 @@ def run_level(icp, level_index: int, level, source, target, T: np.ndarray) -> Le
         return LevelOutcome(T_new, criteria.TOO_FEW, [], -1, (sel, tidx))
     # fixed-point test: the step one more Open3D iteration would take from the returned pose
     if variant == "gicp":
-        dT = _gicp_next_step(source, target, T_new, sel, tidx)
+        # our diagnostics build this very Gauss-Newton system (our GICP solver, same covariances, no
+        # kernel) at the final pose with these pairs: they take the step, instead of building it twice
+        # (1.5 ms at 6k pairs). Only the last level's stop reason is reported, so earlier levels skip it.
+        return LevelOutcome(T_new, "backend", [], -1, (sel, tidx), fixed_point_test=True)
     else:
         moved = o3d.geometry.PointCloud(src)
         moved.transform(T_new)
         dT = np.asarray(est.compute_transformation(moved, tgt, res.correspondence_set))
-    stop = "backend"
-    if dT is not None and np.all(np.isfinite(dT)):
-        st, sr = criteria.step_sizes(dT)
-        if st <= cfg.translation_tolerance and sr <= cfg.rotation_tolerance:
-            stop = criteria.STEP_SIZE
-    return LevelOutcome(T_new, stop, [], -1, (sel, tidx))
+    return LevelOutcome(T_new, criteria.fixed_point(dT, cfg), [], -1, (sel, tidx))

@@ -34,9 +34,7 @@ diagnostics reuse the target tree, so nothing is estimated or built twice. (With
 VGICP: with ``vgicp_resolution`` set (variant ``gicp`` only), the target is a
 ``GaussianVoxelMap`` of that cell size built from the target's points and covariances, and the
 source is aligned to it (Koide et al. 2021, "Voxelized GICP"); ``max_correspondence_distance`` is
-passed but VGICP's correspondences are voxel look-ups. The diagnostics at its final pose are those
-of GICP on the finest level's points and covariances (nearest-neighbour pairs), the cost VGICP
-approximates.
+passed but VGICP's correspondences are voxel look-ups.
 
 Not supported (``RegistrationError`` naming the option, unless neutral): robust kernels
 (``small_gicp.align`` exposes none), mutual check, normal gate, trimming, the Tikhonov prior,
@@ -52,8 +50,12 @@ inliers -> ``"too_few_correspondences"``; converged -> ``"step_size"``; not conv
 solves in a row that could not lower the error of the current correspondences, i.e. the cost is
 at its minimum (this is what happens on noise-free data once the increment is at rounding
 level). A non-finite pose is never returned: the input pose comes back with ``"backend_nan"``.
-small_gicp returns no correspondences, so ``pairs`` is None and the diagnostics search once, in
-the level's target tree (``LevelOutcome.matcher``).
+small_gicp returns no correspondences. After a converged ``ICP`` / ``GICP`` / VGICP run the
+diagnostics use its own final Gauss-Newton system instead (``our_system``: the same Hessian, inlier
+count and sum of squares as ours, no search); otherwise (``PLANE_ICP``, whose cost is not ours,
+or a run that did not converge) they search once, in the level's target tree
+(``LevelOutcome.matcher``). For VGICP that system is VGICP's own cost (voxel Gaussians), which is
+the metric it minimised.
 """
 
 from __future__ import annotations
@@ -215,4 +217,46 @@ def run_level(icp, level_index: int, level, source, target, T: np.ndarray, handl
         stop = criteria.MAX_ITERATIONS
     else:
         stop = criteria.COST_CHANGE
-    return LevelOutcome(T_new, stop, [], n_iter, None, matcher)
+    system = None
+    if stop == criteria.STEP_SIZE and typ != "PLANE_ICP":
+        system = our_system(np.asarray(res.H), T_new, float(res.error), int(res.num_inliers))
+    return LevelOutcome(T_new, stop, [], n_iter, None, matcher, system=system)
+
+
+def our_system(H_sg: np.ndarray, T: np.ndarray, error: float, n_inliers: int) -> dict:
+    """small_gicp's final Gauss-Newton system in our coordinates, for ``LevelOutcome.system``.
+
+    small_gicp perturbs on the right, ``T exp(delta)`` with ``delta = (omega, v)``; our Hessian is
+    for a left perturbation ``exp(xi) T`` with ``xi = (v, omega)``. Since
+    ``exp(xi) T = T exp(Ad(T^-1) xi)``, ``delta = P Ad(T^-1) xi`` (``P`` swaps the blocks) and
+    ``H_ours = M^T H_sg M`` with ``M = P Ad(T^-1)``. small_gicp's ``error`` is half the sum of
+    squared residuals. Checked on the lidar pair at 0.25 m: ``H`` equals our diagnostics' to 4e-15
+    (ICP) and 7e-7 relative (GICP), ``sqrt(2 error / n_inliers)`` our inlier RMSE to 2e-6, and the
+    inlier counts are equal.
+
+    Parameters
+    ----------
+    H_sg : (6, 6) array
+        ``RegistrationResult.H`` at the last linearisation of a converged run (the final pose up to
+        a step below the tolerances).
+    T : (4, 4) array
+        The final centred pose ``T_target_source``.
+    error : float
+        ``RegistrationResult.error`` (half the sum of squared residuals, units squared).
+    n_inliers : int
+        ``RegistrationResult.num_inliers``.
+
+    Returns
+    -------
+    dict
+        ``{"H": (6, 6), "sse": float, "n_inliers": int}``.
+    """
+    Ti = np.linalg.inv(T)
+    R, p = Ti[:3, :3], Ti[:3, 3]
+    px = np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
+    M = np.zeros((6, 6))
+    M[:3, 3:] = R  # omega_R = R omega_L      (R, p: of T^-1)
+    M[3:, :3] = R  # v_R = R v_L + [p]x R omega_L
+    M[3:, 3:] = px @ R
+    H = M.T @ H_sg @ M
+    return {"H": 0.5 * (H + H.T), "sse": 2.0 * error, "n_inliers": n_inliers}

@@ -45,3 +45,15 @@ def check(
     if np.isfinite(prev_cost) and abs(prev_cost - cost) <= cfg.cost_tolerance * max(prev_cost, 1e-300):
         return COST_CHANGE, step_t, step_r
     return None, step_t, step_r
+
+
+def fixed_point(dT: np.ndarray | None, cfg) -> str:
+    """``"step_size"`` when the increment ``dT`` one more iteration would apply is below the
+    tolerances (the pose is a fixed point of the iteration), else ``"backend"`` (not converged).
+
+    Used for backends that report neither an iteration count nor why they stopped (Open3D).
+    """
+    if dT is None or not np.all(np.isfinite(dT)):
+        return "backend"
+    st, sr = step_sizes(dT)
+    return STEP_SIZE if (st <= cfg.translation_tolerance and sr <= cfg.rotation_tolerance) else "backend"

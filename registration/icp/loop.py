@@ -36,6 +36,7 @@ from ..preprocess import (
 )
 from ..quality import analyse_degeneracy, covariance_from_hessian, evaluate_gates
 from ..solvers import SOLVERS, Pairs, make_prior
+from ..solvers.base import solve_increment
 from ..solvers.gicp import inv_sym
 from ..types import Cloud, IterationRecord, RegistrationError, Result
 from ..viz.inspector import IterationState, NullInspector
@@ -80,6 +81,15 @@ class LevelOutcome:
     matcher : object with ``match(query, max_distance)``, or None
         A nearest-neighbour index of the level's target the backend already built, for the
         diagnostics' search when ``pairs`` is None (saves building another).
+    system : dict or None
+        The minimised cost's own Gauss-Newton system at the final pose, from a backend that has it
+        but no correspondences (small_gicp): ``H`` (k, k) in the coordinates of ``Result.hessian``
+        (centred frame), ``sse`` (sum of squared residuals of the inliers) and ``n_inliers``. The
+        diagnostics then use it instead of a search.
+    fixed_point_test : bool
+        The backend could not say whether it converged: the diagnostics decide, from the step one
+        more Gauss-Newton iteration would take at the final pose with the final pairs
+        (``"step_size"`` when below the tolerances, else ``"backend"``).
     """
 
     T: np.ndarray
@@ -88,6 +98,8 @@ class LevelOutcome:
     iterations: int = 0
     pairs: tuple[np.ndarray, np.ndarray] | None = None
     matcher: object = None
+    system: dict | None = None
+    fixed_point_test: bool = False
 
 
 class ICP:
@@ -394,6 +406,9 @@ class ICP:
         """
         cfg = self.cfg
         k = lie.dof(src.dim)
+        stop_reason = outcome.stop_reason
+        if outcome.system is not None:
+            return self._diagnose_system(src, tgt, T, T_final, T0, outcome, history, n_iter, src_p, tgt_p)
         if outcome.pairs is not None:
             sel, tidx = outcome.pairs
             src_t = src.points @ T[: src.dim, : src.dim].T + T[: src.dim, src.dim]
@@ -408,7 +423,9 @@ class ICP:
             r = self.solver.residuals(pairs)
             w, _ = self._weights(r, kernel_scale_floor(cfg, level.voxel_size)[1])
             inl = w > 0
-            H, _ = self.solver.linearize(pairs, w, r)
+            H, g = self.solver.linearize(pairs, w, r)
+            if outcome.fixed_point_test:
+                stop_reason = criteria.fixed_point(solve_increment(H, g, None), cfg)
             n_in = int(inl.sum())
             rmse = float(np.sqrt(np.mean(r[inl] ** 2))) if n_in else float("inf")
             L = float(np.sqrt(np.mean(np.sum(pairs.src[inl] ** 2, axis=1)))) if n_in else 1.0
@@ -419,6 +436,36 @@ class ICP:
             n_in, rmse, L = 0, float("inf"), 1.0
             cov, sigma2 = np.full((k, k), np.inf), float("inf")
             deg = analyse_degeneracy(H, L, cfg.degeneracy_threshold)
+        return self._result(T_final, T0, stop_reason, history, n_iter, n_in, rmse, H, deg, cov, sigma2,
+                            src, tgt, src_p, tgt_p)
+
+    def _diagnose_system(self, src, tgt, T, T_final, T0, outcome, history, n_iter, src_p, tgt_p) -> Result:
+        """Diagnostics from a backend's own Gauss-Newton system (``LevelOutcome.system``), no search.
+
+        ``rotation_scale`` is then the RMS distance of *all* the level's aligned source points from
+        the linearisation point (the inliers are not known): 15.6 m against the inliers' 13.9 m on
+        the lidar pair at 0.25 m, point-to-point with a 1 m gate.
+        """
+        cfg = self.cfg
+        k = lie.dof(src.dim)
+        sysd = outcome.system
+        H = np.asarray(sysd["H"], dtype=float)
+        n_in = int(sysd["n_inliers"])
+        sse = float(sysd["sse"])
+        rmse = float(np.sqrt(sse / n_in)) if n_in else float("inf")
+        d = src.dim
+        src_t = src.points @ T[:d, :d].T + T[:d, d]
+        L = float(np.sqrt(np.mean(np.einsum("ij,ij->i", src_t, src_t))))
+        deg = analyse_degeneracy(H, L, cfg.degeneracy_threshold)
+        cov, sigma2 = covariance_from_hessian(H, None, None, (deg.eigenvalues, deg.eigenvectors),
+                                              sigma2=sse / max(n_in - k, 1.0))
+        return self._result(T_final, T0, outcome.stop_reason, history, n_iter, n_in, rmse, H, deg, cov, sigma2,
+                            src, tgt, src_p, tgt_p)
+
+    def _result(self, T_final, T0, stop_reason, history, n_iter, n_in, rmse, H, deg, cov, sigma2,
+                src, tgt, src_p, tgt_p) -> Result:
+        """The frozen ``Result``, with the quality gates evaluated."""
+        cfg = self.cfg
         fitness = n_in / max(len(src), 1)
         verdict = evaluate_gates(
             cfg.quality,
@@ -432,8 +479,8 @@ class ICP:
         )
         return Result(
             T_target_source=T_final,
-            converged=outcome.stop_reason in criteria.CONVERGED_REASONS,
-            stop_reason=outcome.stop_reason,
+            converged=stop_reason in criteria.CONVERGED_REASONS,
+            stop_reason=stop_reason,
             iterations=n_iter,
             history=tuple(history),
             n_inliers=n_in,

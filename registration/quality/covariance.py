@@ -12,17 +12,24 @@ import numpy as np
 
 
 def covariance_from_hessian(
-    H: np.ndarray, residuals: np.ndarray, w: np.ndarray, eig: tuple[np.ndarray, np.ndarray] | None = None
+    H: np.ndarray,
+    residuals: np.ndarray | None,
+    w: np.ndarray | None,
+    eig: tuple[np.ndarray, np.ndarray] | None = None,
+    sigma2: float | None = None,
 ) -> tuple[np.ndarray, float]:
     """Return ``(covariance (k, k), sigma2)``.
 
-    ``eig``: ``np.linalg.eigh(H)`` when the caller already has it. A singular ``H`` (an exactly
-    degenerate scene) is regularised by ``1e-12 * lambda_max`` so the covariance stays finite but
-    is very large along the unconstrained direction.
+    ``residuals`` (K,) and weights ``w`` (K,) give ``sigma2``, unless ``sigma2`` is passed (a
+    backend that reports only the sum of squares). ``eig``: ``np.linalg.eigh(H)`` when the caller
+    already has it. A singular ``H`` (an exactly degenerate scene) is regularised by
+    ``1e-12 * lambda_max`` so the covariance stays finite but is very large along the
+    unconstrained direction.
     """
     k = H.shape[0]
-    wsum = float(w.sum())
-    sigma2 = float(w @ residuals**2) / max(wsum - k, 1.0)
+    if sigma2 is None:
+        wsum = float(w.sum())
+        sigma2 = float(w @ residuals**2) / max(wsum - k, 1.0)
     if not np.all(np.isfinite(H)):
         return np.full((k, k), np.inf), sigma2
     lam, V = np.linalg.eigh(H) if eig is None else eig

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import Pairs, point_jacobian, solve_increment
+from .base import Pairs, solve_increment
 
 
 def procrustes(src: np.ndarray, tgt: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -72,9 +72,18 @@ class PointToPoint:
             we = w @ e
             g = np.array([we[0], we[1], float(w @ (s[:, 0] * e[:, 1] - s[:, 1] * e[:, 0]))])
             return H, g
-        J = point_jacobian(s)  # (K, d, k)
-        H = np.einsum("n,nij,nik->jk", w, J, J)
-        g = np.einsum("n,nij,ni->j", w, J, e)
+        # 3D closed form of the same sums for J = [I, -[s]x]: sum w J^T J =
+        # [[W I, -[ws]x], [[ws]x, (sum w |s|^2) I - sum w s s^T]], sum w J^T e = (sum w e, sum w s x e)
+        W = float(w.sum())
+        ws = w @ s
+        S = (s * w[:, None]).T @ s
+        H = np.zeros((6, 6))
+        H[:3, :3] = W * np.eye(3)
+        wx = np.array([[0.0, -ws[2], ws[1]], [ws[2], 0.0, -ws[0]], [-ws[1], ws[0], 0.0]])
+        H[:3, 3:] = -wx
+        H[3:, :3] = wx
+        H[3:, 3:] = np.trace(S) * np.eye(3) - S
+        g = np.concatenate([w @ e, w @ np.cross(s, e)])
         return H, g
 
     def step(self, pairs: Pairs, w: np.ndarray, prior, r: np.ndarray | None = None) -> np.ndarray | None:
