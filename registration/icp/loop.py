@@ -214,7 +214,12 @@ class ICP:
             sel = trim(sel, dist[sel], cfg.trim_ratio)
         return src_t, sel, idx[sel]
 
-    def _pairs(self, src: Cloud, tgt: Cloud, src_t, sel, tidx, T) -> Pairs:
+    def _pairs(self, src: Cloud, tgt: Cloud, src_t, sel, tidx, T, packed: np.ndarray | None = None) -> Pairs:
+        """The solver's pairs; ``packed`` (M, 2d) = target ``[points | normals]``: one gather for both."""
+        if packed is not None:
+            g = packed[tidx]
+            d = src.dim
+            return Pairs(src_t[sel], g[:, :d], g[:, d:], None)
         info = None
         if self.solver.needs_covariances:
             d = src.dim
@@ -354,6 +359,9 @@ class ICP:
         sel = tidx = None
         if insp is not None:  # centred pose -> T_target_source
             to_world, from_centred = _translation(c_t), lie.inverse(from_c)
+        packed = None
+        if self.solver.needs_normals and not self.solver.needs_covariances:
+            packed = np.hstack([tgt_l.points, tgt_l.normals])  # one gather per iteration instead of two
         floor_start, floor_end = kernel_scale_floor(cfg, level.voxel_size)
         if li > 0:  # later levels start near the solution: no annealing (see kernel_scale_floor)
             floor_start = floor_end
@@ -363,7 +371,7 @@ class ICP:
             if sel.size < k:
                 stop = criteria.TOO_FEW
                 break
-            pairs = self._pairs(src_l, tgt_l, src_t, sel, tidx, T)
+            pairs = self._pairs(src_l, tgt_l, src_t, sel, tidx, T, packed)
             # weight (IRLS kernel; gates and trimming already removed the zero-weight pairs)
             r = self.solver.residuals(pairs)
             w, scale = self._weights(r, max(floor_end, floor_start * 0.5 ** len(records)))

@@ -45,9 +45,21 @@ class PointToNormal:
     def linearize(self, pairs: Pairs, w: np.ndarray, r: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         if r is None:
             r = normal_residuals(pairs)
-        A = normal_jacobian(pairs)
-        Aw = A.T * w  # (k, K)
-        return Aw @ A, Aw @ r
+        # H = A^T W A and g = A^T W r from one Gram matrix of [A | r] (one pass over the pairs)
+        s, n = pairs.src, pairs.tgt_normals
+        k_pts, d = s.shape
+        k = 3 if d == 2 else 6
+        Ar = np.empty((k_pts, k + 1))
+        Ar[:, :d] = n
+        if d == 2:
+            Ar[:, 2] = s[:, 0] * n[:, 1] - s[:, 1] * n[:, 0]
+        else:  # s x n
+            Ar[:, 3] = s[:, 1] * n[:, 2] - s[:, 2] * n[:, 1]
+            Ar[:, 4] = s[:, 2] * n[:, 0] - s[:, 0] * n[:, 2]
+            Ar[:, 5] = s[:, 0] * n[:, 1] - s[:, 1] * n[:, 0]
+        Ar[:, k] = r
+        G = (Ar.T * w) @ Ar
+        return G[:k, :k], G[:k, k]
 
     def step(self, pairs: Pairs, w: np.ndarray, prior, r: np.ndarray | None = None) -> np.ndarray | None:
         return solve_increment(*self.linearize(pairs, w, r), prior)
