@@ -129,7 +129,7 @@ def align(
     config: Annotated[str | None, typer.Option(help="YAML preset (a path, or a name in configs/).")] = None,
     init: Annotated[str | None, typer.Option(help="Initial T_target_source: matrix file, x,y,yaw or "
                                                   "x,y,z,roll,pitch,yaw (m, rad).")] = None,
-    backend: Annotated[str | None, typer.Option(help="native | open3d | small_gicp")] = None,
+    backend: Annotated[str | None, typer.Option(help="native | open3d | open3d_tensor | small_gicp")] = None,
     voxel: Annotated[str | None, typer.Option(help="Voxel size (m), or a coarse-to-fine list: 1.0,0.5,0.25")] = None,
     max_distance: Annotated[float | None, typer.Option(help="Correspondence distance gate (m).")] = None,
     output: Annotated[Path | None, typer.Option(help="Write every Result field + config as JSON.")] = None,

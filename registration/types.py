@@ -244,7 +244,8 @@ class Result:
     variant : str
         The variant that was run (after resolving ``"auto"``).
     backend : str
-        Who ran the iterations: ``native``, ``open3d`` or ``small_gicp``.
+        Who ran the iterations: ``native``, ``open3d`` (legacy pipeline), ``open3d_tensor`` (its
+        ``multi_scale_icp``) or ``small_gicp``.
     extras : dict
         Backend-specific facts (e.g. the library's own fitness), JSON-ready.
     """

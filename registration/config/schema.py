@@ -21,8 +21,8 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False)
 
 
-Backend = Literal["native", "open3d", "small_gicp"]
-BACKENDS: tuple[str, ...] = ("native", "open3d", "small_gicp")
+Backend = Literal["native", "open3d", "open3d_tensor", "small_gicp"]
+BACKENDS: tuple[str, ...] = ("native", "open3d", "open3d_tensor", "small_gicp")
 
 
 class PyramidLevel(_Strict):
@@ -61,7 +61,8 @@ class ICPConfig(_Strict):
 
     variant: Variant = Field("point_to_line", description="Error metric minimised.")
     backend: Backend = Field(
-        "native", description="Who runs the iterations: our loop, Open3D, or small_gicp (same Result)."
+        "native",
+        description="Who runs the iterations: our loop, Open3D (legacy or tensor), or small_gicp (same Result).",
     )
     # --- prepare (shared by every backend)
     voxel_size: float | list[float] | None = Field(
@@ -199,6 +200,15 @@ BACKEND_DEFAULTS: dict[str, dict[str, dict]] = {
         "point_to_point": {"kernel": "none", "max_correspondence_distance": 0.5},
         "point_to_plane": {"kernel": "huber", "max_correspondence_distance": 1.0},
         "gicp": {"kernel": "none", "max_correspondence_distance": 1.0},
+    },
+    # the tensor pipeline has the legacy one's kernels (and Welsch) but no GICP: the backend refuses it.
+    # No kernel by default: multi_scale_icp keeps one kernel for the whole pyramid, so a MAD scale can
+    # only be estimated once, at the initial pose (0.18-0.59 m on the lidar pair); measured on the
+    # pair's pyramid from two sets of 12 guesses (0.5 m / 10 deg): no kernel 12/12 and 11/12 within
+    # 5 cm / 0.5 deg, Huber with that scale 8/12 and 7/12 (a fixed kernel_scale=0.05: 12/12 and 12/12).
+    "open3d_tensor": {
+        "point_to_point": {"kernel": "none", "max_correspondence_distance": 0.5},
+        "point_to_plane": {"kernel": "none", "max_correspondence_distance": 1.0},
     },
     "small_gicp": {
         "point_to_point": {"kernel": "none", "max_correspondence_distance": 0.5},

@@ -311,7 +311,7 @@ class ICP:
         if self.backend is not None and hasattr(self.backend, "run_pyramid"):
             # a backend that runs the whole coarse-to-fine pyramid itself (Open3D's multi_scale_icp)
             # gets the prepared full clouds; the diagnostics below still use our finest level
-            outcome = self.backend.run_pyramid(self, levels, src.cloud, tgt.cloud, T)
+            outcome = self.backend.run_pyramid(self, levels, src.cloud, tgt.cloud, T, cache=cache)
             src_l, tgt_l = self._level_clouds(src.cloud, tgt.cloud, levels[-1], cache)
             T = outcome.T
             history.extend(outcome.records)

@@ -1,0 +1,339 @@
+"""Open3D tensor backend: the whole pyramid run by ``o3d.t.pipelines.registration.multi_scale_icp`` (Open3D 0.20).
+
+Unlike the other backends (one ``run_level`` call per level), this one defines ``run_pyramid``: the
+loop hands it all levels at once and Open3D runs them coarse to fine in one call. The loop then
+computes our diagnostics on our finest level's clouds at the returned pose, as for every backend.
+
+What Open3D is given
+--------------------
+*Clouds.* Our finest level's prepared, centred clouds (``ICP._level_clouds`` of the last level:
+our voxel grid, our normals), in float64. Their voxel size goes to Open3D as ``-1`` (no
+downsampling), so Open3D's finest scale is exactly our finest level, point for point: its final
+correspondence set is handed back as ``LevelOutcome.pairs`` and the diagnostics do not search
+again. The coarser levels' voxel sizes precede it in ``voxel_sizes``; Open3D builds those scales
+itself by voxel-downsampling the next finer scale (its own grid, cells ``floor(p / v)``, averaging
+all attributes), so the coarse clouds differ slightly from our native loop's (which voxelises the
+raw cloud). Open3D 0.20 averages in float32 precision (checked: 1234.567891 m comes back
+2e-5 m off); on the centred clouds (|p| < 60 m on the lidar pair) that is below 4e-6 m, and only
+on the coarse scales. Open3D needs strictly decreasing voxel sizes: equal sizes on two levels (a pyramid that
+only changes the gate) and stride pyramids (``stride > 1``) raise ``RegistrationError``.
+*Normals (point-to-plane).* Our target normals (``neighbours(cfg, 3, voxelised)`` neighbours;
+our Open3D KNN normals took 4.2 ms against 5.0 ms for the tensor ``estimate_normals`` on the
+6.2k-point 0.25 m lidar target, 68 against 88 ms at full resolution, and with ours Open3D and the
+diagnostics minimise the same metric). **Trap:** Open3D averages the normals into the coarse
+scales without renormalising them, and unoriented normals of opposite signs cancel: from the
+0.25 m lidar target, 17 % of the 0.5 m scale's and 23 % of the 1.0 m scale's normals had a norm
+below 0.5, which silently down-weights those points by ``|n|^2``. The normals are therefore
+flipped towards the target centroid (the origin of the centred frame) before they are handed
+over. That leaves the finest level's cost unchanged (residuals enter squared) and cut those
+shares to 1.6 % and 2.8 %; on 24 guesses (seed 1, up to 0.5 m / 10 deg) with a fixed Huber scale
+of 0.05 m it raised the runs ending within 5 cm / 0.5 deg from 16 to 24.
+*Gates and criteria.* ``max_correspondence_distances`` from the levels (``None``:
+``common.finite_gate``, larger than the clouds, see the timings below); ``criteria_list`` of
+``ICPConvergenceCriteria(relative_fitness=cfg.cost_tolerance, relative_rmse=cfg.cost_tolerance,
+max_iteration=level.max_iterations)``. ``cfg.threads`` (None: all cores) is applied with
+``open3d.utility.set_max_threads`` (process-wide; Open3D ignores ``OMP_NUM_THREADS``).
+
+Mapping of our variants
+-----------------------
+``point_to_point``
+    ``TransformationEstimationPointToPoint()``; it has no robust kernel, so a kernel is an error.
+``point_to_plane``
+    ``TransformationEstimationPointToPlane(kernel)``. The tensor kernels' weights
+    (``RobustKernelImpl.h``) are ours (``registration.weighting.kernels``) up to a constant factor,
+    which does not change a Gauss-Newton step: ``huber`` -> ``HuberLoss(c)`` (``c / max(|r|, c)``),
+    ``cauchy`` -> ``CauchyLoss(c)``, ``tukey`` -> ``TukeyLoss(c)``, ``geman_mcclure`` ->
+    ``GMLoss(c^2)`` (Open3D's weight is ``k / (k + r^2)^2``, ours ``1 / (1 + (r/c)^2)^2`` times
+    ``1/c^2`` for ``k = c^2``, as in the legacy backend), and ``welsch`` -> ``GeneralizedLoss(c /
+    sqrt 2, shape < -1e7)``, Barron's ``alpha -> -inf`` limit, weight ``exp(-(r/c)^2) / s^2``.
+    *Kernel scale*: ``kernel_scale`` given is used as is. With ``kernel_scale=None`` (our loop
+    re-estimates it by MAD every iteration) Open3D holds one fixed kernel for the whole pyramid,
+    so the scale is estimated **once**, by ``open3d_backend._initial_scale`` (MAD of the
+    point-to-plane residuals of the nearest neighbours within the finest gate, on the finest
+    clouds, at the initial pose). The legacy backend re-estimates it per level; here a far-off
+    initial pose leaves a large scale for all levels. Measured on the lidar pair (pyramid 1.0 /
+    0.5 / 0.25 m, gate 1 m, 12 guesses up to 0.5 m / 10 deg): the once-estimated scales were
+    0.18-0.59 m, against 0.06 m for our loop's final MAD scale, and 5 of the 12 runs ended near
+    the no-kernel optimum, 0.9-1.1 deg off (translation within 1.7 cm); with ``kernel_scale=0.05``
+    all 12 ended within 1.2 cm / 0.21 deg, as our loop and the legacy backend do with MAD scales;
+    with no kernel 11 of 12 (and 12 of 12 on another seeded set of 12, where the once-estimated
+    Huber got 8), which is why this backend's recommended point-to-plane default has no kernel
+    (``BACKEND_DEFAULTS``). Without the pyramid (0.25 m only) 7 of the 12 fail either way.
+``gicp``
+    Not available: Open3D 0.20's tensor pipeline has no generalized-ICP estimator
+    (``TransformationEstimationForGeneralizedICP`` exists only in the legacy pipeline); it raises
+    ``RegistrationError`` pointing to ``backend="open3d"`` / ``"small_gicp"``.
+
+Options Open3D does not have (mutual check, normal gate, trimming, the Tikhonov prior,
+projective association) raise ``RegistrationError`` naming the option unless it is at its neutral
+value (``backends.common.check_options``). Only 3D clouds are accepted.
+
+Stopping and what is reported
+-----------------------------
+Open3D's criterion compares consecutive iterations' fitness and inlier RMSE (absolute changes,
+despite the names) and ``RegistrationResult.converged`` reports whether the *finest* scale
+stopped on it; ``num_iterations`` counts all scales. We map: converged -> ``"cost_change"``
+(converged); not converged after the finest level's ``max_iterations`` -> ``"max_iterations"``;
+Open3D's "Singular 6x6 linear system" error (raised when the normal equations are exactly
+singular, e.g. a single plane) -> ``"singular_system"`` at the pose where it happened, as our
+loop does; no correspondences left (Open3D then returns the *identity*) ->
+``"too_few_correspondences"`` at the last pose reached (fewer than 6 final pairs also gives it);
+a non-finite transformation is never returned: the input pose comes back with
+``"backend_nan"``. Any other Open3D ``RuntimeError`` becomes a ``RegistrationError``.
+``iterations`` is the number of iterations run over all scales.
+
+Per-iteration records come from ``callback_after_iteration`` (Open3D 0.20 has no
+``save_loss_log``; the callback passes ``scale_index``, ``fitness``, ``inlier_rmse`` and the
+``transformation`` after the update). ``IterationRecord.level`` is the scale index;
+``n_inliers`` is ``fitness * N`` with ``N`` the source size of that scale (our finest source, or
+the coarse scale rebuilt the way Open3D builds it, ~1 ms), exact because fitness is the ratio of
+those integers; ``step_translation`` / ``step_rotation`` are those of ``T_i T_(i-1)^-1``
+(Open3D left-multiplies its update); ``kernel_scale`` is the fixed scale. ``cost`` is
+``inlier_rmse**2`` for ``point_to_point``: the mean squared distance of the gated pairs at the pose
+entering the iteration, exactly our point-to-point cost. For ``point_to_plane`` it is **NaN**:
+Open3D's ``inlier_rmse`` is the point-to-*point* RMSE of the pairs, not the (weighted)
+point-to-plane cost the record's field means, and recomputing it would cost a search per
+iteration.
+
+Measured traps and timings (lidar pair, 64.7k / 64.1k valid points, 2 cores)
+-----------------------------------------------------------------------------
+Tensor ICP searches correspondences with ``NearestNeighborSearch.HybridSearch`` (radius = the
+gate, keeping the nearest). Its cost grows with the number of target points inside the gate (as
+if every neighbour in the radius were collected before the nearest is kept), unlike the legacy
+pipeline's KD-tree hybrid search or a KNN search. At full resolution one search took
+2.46 s at a 1 m gate (0.57 s at 0.5 m, 0.13 s at 0.25 m) against 22 ms for the tensor KNN search,
+and point-to-plane with Huber at the default 1 m gate took **142 s** (41 iterations) against
+0.75 s for the legacy backend (43 s against 0.89 s at 0.5 m). A full-resolution finest level still
+runs (there is no silent cap), but voxelise large clouds first. At 0.25 m voxels (6.2k points)
+one search takes 5 ms at a 1 m gate and 64 ms at 4 m against 1.3 ms for KNN;
+``max_correspondence_distance=None`` makes the radius span the cloud (~80 m here): 0.88 s per
+search, a brute force. End to end from the identity (median of 5, default Huber point-to-plane):
+97 ms at 0.25 m (62 ms in ``multi_scale_icp``, 11 iterations) against 35 ms for the legacy
+backend and 36 ms for our loop; 138 ms for the 1.0 / 0.5 / 0.25 m pyramid (100 ms in Open3D, 34
+iterations) against 83 and 57 ms. (Those figures include ~12 ms of building our finest level
+twice, since removed: the level built here is kept in the loop's cache for the diagnostics.)
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+import open3d as o3d
+
+from ..icp import criteria
+from ..icp.loop import LevelOutcome
+from ..types import IterationRecord, RegistrationError
+from .common import check_options, finite_gate
+from .open3d_backend import _initial_scale, _set_threads
+
+__all__ = ["run_pyramid"]
+
+NAME = "open3d_tensor"
+_treg = o3d.t.pipelines.registration
+_rk = _treg.robust_kernel
+_M = _rk.RobustKernelMethod
+# shape parameter below -1e7: Open3D's GeneralizedLoss is Barron's alpha -> -inf limit (Welsch)
+_WELSCH_SHAPE = -1e8
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+_KERNELS = ("huber", "cauchy", "geman_mcclure", "tukey", "welsch")
+
+
+def _tensor(a: np.ndarray):
+    """A float64 Open3D tensor holding a copy of ``a`` (our Cloud arrays are read-only)."""
+    return o3d.core.Tensor(np.array(a, dtype=np.float64, order="C"))
+
+
+def robust_kernel(kernel: str, scale: float):
+    """Open3D tensor ``RobustKernel`` whose IRLS weights are ours up to a constant factor.
+
+    Parameters
+    ----------
+    kernel : str
+        ``huber``, ``cauchy``, ``geman_mcclure``, ``tukey`` or ``welsch``.
+    scale : float
+        Our kernel scale ``c`` (point-to-plane residual units, metres), > 0.
+
+    Returns
+    -------
+    open3d.t.pipelines.registration.robust_kernel.RobustKernel
+        ``HuberLoss(c)``, ``CauchyLoss(c)``, ``TukeyLoss(c)``, ``GMLoss(c^2)`` or
+        ``GeneralizedLoss(c / sqrt 2, shape=-1e8)`` (Welsch).
+
+    Raises
+    ------
+    RegistrationError
+        For a kernel without an Open3D counterpart.
+    """
+    if kernel == "huber":
+        return _rk.RobustKernel(_M.HuberLoss, scale)
+    if kernel == "cauchy":
+        return _rk.RobustKernel(_M.CauchyLoss, scale)
+    if kernel == "tukey":
+        return _rk.RobustKernel(_M.TukeyLoss, scale)
+    if kernel == "geman_mcclure":
+        return _rk.RobustKernel(_M.GMLoss, scale * scale)
+    if kernel == "welsch":
+        return _rk.RobustKernel(_M.GeneralizedLoss, scale / math.sqrt(2.0), _WELSCH_SHAPE)
+    raise RegistrationError(f"backend={NAME!r} has no Open3D counterpart for kernel={kernel!r}")
+
+
+def _voxel_sizes(levels) -> list[float]:
+    """Open3D's ``voxel_sizes``: the coarse levels' sizes, then -1 (no downsampling) for the finest."""
+    for i, lv in enumerate(levels):
+        if lv.stride != 1:
+            raise RegistrationError(
+                f"backend={NAME!r} does not support stride pyramids (level {i} has stride={lv.stride}); "
+                "use voxel sizes, or backend='native'"
+            )
+    sizes = [-1.0 if lv.voxel_size is None else float(lv.voxel_size) for lv in levels]
+    for i in range(1, len(sizes)):
+        if not sizes[i] < sizes[i - 1]:
+            raise RegistrationError(
+                f"backend={NAME!r} needs strictly decreasing voxel sizes, coarse to fine (Open3D's "
+                f"multi_scale_icp); got {[lv.voxel_size for lv in levels]}"
+            )
+    return sizes[:-1] + [-1.0]
+
+
+def _oriented(normals: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Normals flipped to point towards the origin (the target centroid in the centred frame)."""
+    flip = np.einsum("ij,ij->i", normals, points) > 0.0
+    return np.where(flip[:, None], -normals, normals)
+
+
+def _scale_sizes(src, sizes: list[float]) -> list[int]:
+    """Number of source points at every scale of Open3D's pyramid (rebuilt the way Open3D builds it)."""
+    counts = [0] * len(sizes)
+    counts[-1] = int(src.point.positions.shape[0])
+    down = src
+    for k in range(len(sizes) - 2, -1, -1):
+        down = down.voxel_down_sample(sizes[k])
+        counts[k] = int(down.point.positions.shape[0])
+    return counts
+
+
+def run_pyramid(icp, levels, source, target, T: np.ndarray, cache: dict | None = None) -> LevelOutcome:
+    """Run every pyramid level with one call of Open3D's tensor ``multi_scale_icp``.
+
+    Parameters
+    ----------
+    icp : ICP
+        The calling registration (its ``cfg``; its ``_level_clouds`` builds our finest level).
+    levels : list of Level
+        The pyramid, coarsest first (``voxel_size`` in metres or None, ``max_correspondence_distance``
+        in metres or None, ``max_iterations``, ``stride`` which must be 1).
+    source, target : Cloud
+        The prepared, centred full-resolution 3D clouds (no normals needed), in metres.
+    T : (4, 4) array
+        Centred initial pose (``T_target_source`` between the centred frames).
+    cache : dict or None
+        The loop's level cache: our finest level built here is kept for its diagnostics.
+
+    Returns
+    -------
+    LevelOutcome
+        Final centred pose; ``stop_reason`` ``"cost_change"`` / ``"max_iterations"`` /
+        ``"singular_system"`` / ``"too_few_correspondences"`` / ``"backend_nan"``; one
+        ``IterationRecord`` per Open3D iteration (``cost`` NaN for point-to-plane, see the module
+        docstring); the iteration count over all scales; Open3D's final correspondences on our
+        finest level's clouds (None when there is no final pose from Open3D).
+
+    Raises
+    ------
+    RegistrationError
+        For an option or a pyramid Open3D cannot run (2D clouds, GICP, stride or non-decreasing
+        voxel sizes, an unsupported kernel or option), or when Open3D fails.
+    """
+    cfg = icp.cfg
+    variant = cfg.variant
+    check_options(cfg, source.dim, NAME, _KERNELS if variant == "point_to_plane" else ())
+    if variant == "gicp":
+        raise RegistrationError(
+            f"backend={NAME!r} does not support variant='gicp': Open3D {o3d.__version__}'s tensor pipeline has no "
+            "generalized-ICP estimator; use backend='open3d', 'small_gicp' or 'native'"
+        )
+    sizes = _voxel_sizes(levels)
+    _set_threads(cfg.threads)
+    T = np.asarray(T, dtype=np.float64)
+    # our finest level, exactly as the loop's diagnostics will rebuild it
+    src_l, tgt_l = icp._level_clouds(source, target, levels[-1], {} if cache is None else cache)
+    gates = [finite_gate(lv.max_correspondence_distance, src_l.points, tgt_l.points, T) for lv in levels]
+    crit = [
+        _treg.ICPConvergenceCriteria(
+            relative_fitness=cfg.cost_tolerance, relative_rmse=cfg.cost_tolerance, max_iteration=lv.max_iterations
+        )
+        for lv in levels
+    ]
+    src = o3d.t.geometry.PointCloud(_tensor(src_l.points))
+    tgt = o3d.t.geometry.PointCloud(_tensor(tgt_l.points))
+    scale = None
+    if variant == "point_to_point":
+        est = _treg.TransformationEstimationPointToPoint()
+    else:
+        tgt.point.normals = _tensor(_oriented(tgt_l.normals, tgt_l.points))
+        if cfg.kernel == "none":
+            est = _treg.TransformationEstimationPointToPlane()
+        else:
+            scale = cfg.kernel_scale
+            if scale is None:
+                scale = _initial_scale(cfg, src_l, tgt_l, T, gates[-1])
+            est = _treg.TransformationEstimationPointToPlane(robust_kernel(cfg.kernel, scale))
+
+    log: list[tuple[int, float, float, np.ndarray]] = []
+
+    def record(m) -> None:
+        T_i = np.array(m["transformation"].numpy(), dtype=np.float64)
+        log.append((int(m["scale_index"].item()), float(m["fitness"].item()), float(m["inlier_rmse"].item()), T_i))
+
+    singular = False
+    try:
+        res = _treg.multi_scale_icp(
+            src, tgt, o3d.utility.DoubleVector(sizes), crit, o3d.utility.DoubleVector(gates), _tensor(T), est, record
+        )
+    except RuntimeError as exc:
+        msg = _ANSI.sub("", str(exc)).strip()
+        if "Singular 6x6" not in msg:
+            raise RegistrationError(f"Open3D tensor multi_scale_icp ({variant}) failed: {msg}") from None
+        singular = True
+
+    records = _records(log, T, _scale_sizes(src, sizes), scale, variant == "point_to_point")
+    n_iter = len(log)
+    last = log[-1][3] if log else T  # the pose Open3D reached (its result may be replaced, see below)
+    if not np.all(np.isfinite(last)):
+        return LevelOutcome(T, "backend_nan", records, n_iter, None)
+    if singular:
+        return LevelOutcome(last, criteria.SINGULAR, records, n_iter, None)
+    T_new = np.asarray(res.transformation.numpy(), dtype=np.float64)
+    if not np.all(np.isfinite(T_new)):
+        return LevelOutcome(T, "backend_nan", records, n_iter, None)
+    if res.fitness <= 0.0:  # no correspondences left: Open3D returns the identity instead of its pose
+        return LevelOutcome(last, criteria.TOO_FEW, records, n_iter, None)
+    cs = res.correspondence_set.numpy().reshape(-1)
+    sel = np.flatnonzero(cs >= 0)
+    pairs = (sel, cs[sel].astype(np.intp))
+    if sel.size < 6:
+        return LevelOutcome(T_new, criteria.TOO_FEW, records, n_iter, pairs)
+    if res.converged:
+        stop = criteria.COST_CHANGE
+    elif sum(1 for r in records if r.level == len(levels) - 1) >= levels[-1].max_iterations:
+        stop = criteria.MAX_ITERATIONS
+    else:  # not an exit of Open3D 0.20's loop; kept so that an unknown one is not called converged
+        stop = "backend"
+    return LevelOutcome(T_new, stop, records, n_iter, pairs)
+
+
+def _records(log, T0: np.ndarray, counts: list[int], scale: float | None, exact_cost: bool) -> list[IterationRecord]:
+    """``IterationRecord``s from the callback's (scale, fitness, inlier_rmse, T after the update) tuples."""
+    out = []
+    prev = T0
+    nan = float("nan")
+    for lvl, fit, rmse, T_i in log:
+        if np.all(np.isfinite(T_i)) and np.all(np.isfinite(prev)):
+            st, sr = criteria.step_sizes(T_i @ np.linalg.inv(prev))
+        else:
+            st = sr = nan
+        prev = T_i
+        out.append(IterationRecord(lvl, rmse * rmse if exact_cost else nan, round(fit * counts[lvl]), st, sr, scale))
+    return out

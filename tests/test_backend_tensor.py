@@ -1,0 +1,273 @@
+"""The Open3D tensor backend (``multi_scale_icp``): real lidar, exact answers, agreement with the
+legacy backend and our loop, degeneracy, and the options it refuses."""
+
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+import pytest
+from test_3d import perturbations
+from test_backends import LIDAR, TIGHT, assert_complete, perturbation, pose_errors, room_corner
+
+import registration as reg
+from registration import lie
+from registration.backends import open3d_tensor_backend as tensor
+from registration.config import resolve_config
+from registration.correspondences.kdtree import KDTreeMatcher
+from registration.icp.loop import ICP
+from registration.icp.multiscale import Level
+from registration.types import Cloud, RegistrationError
+
+PYRAMID = [1.0, 0.5, 0.25]
+# a fixed Huber scale near our loop's final MAD scale on this pair (0.062 m), see test_once_estimated_scale
+FIXED = {"variant": "point_to_plane", "kernel": "huber", "kernel_scale": 0.05}
+
+
+@pytest.fixture(scope="module")
+def corner():
+    """(source, target, T_target_source): the same random samples, 1 mm noise on each side."""
+    P = room_corner()
+    T = perturbation()
+    rng = np.random.default_rng(1)
+    tgt = P + rng.normal(0.0, 1e-3, P.shape)
+    src = lie.transform_points(lie.inverse(T), P) + rng.normal(0.0, 1e-3, P.shape)
+    return src, tgt, T
+
+
+@pytest.fixture(scope="module")
+def plane():
+    rng = np.random.default_rng(0)
+    P = np.column_stack([rng.uniform(-2.0, 2.0, (4000, 2)), np.zeros(4000)])
+    T = lie.exp(np.array([0.05, -0.03, 0.0, 0.0, 0.0, np.radians(2.0)]))
+    return lie.transform_points(lie.inverse(T), P), P
+
+
+@pytest.fixture(scope="module")
+def lidar():
+    def read(name):
+        return np.asarray(o3d.io.read_point_cloud(str(LIDAR / name)).points)
+
+    return read("source.ply"), read("target.ply"), np.loadtxt(LIDAR / "T_target_source.txt")
+
+
+def _errors_from_guesses(lidar, voxel, **kw):
+    src, tgt, T = lidar
+    icp = ICP(resolve_config(backend="open3d_tensor", voxel_size=voxel, **kw))
+    src, tgt = Cloud(src), Cloud(tgt)
+    out = []
+    for xi in perturbations():
+        r = icp.register(src, tgt, init=T @ lie.exp(xi))
+        et, er = pose_errors(r.T_target_source, T)
+        out.append((et, np.degrees(er), r))
+    return out
+
+
+# --------------------------------------------------------------------------- real lidar
+def test_lidar_pair_from_perturbed_guesses(lidar):
+    """12 guesses up to 0.5 m / 10 deg off, pyramid 1.0 / 0.5 / 0.25 m: all within 5 cm and 0.5 deg."""
+    for et, er, r in _errors_from_guesses(lidar, PYRAMID, **FIXED):
+        assert et < 0.05 and er < 0.5, (et, er)
+        assert r.converged and r.stop_reason == "cost_change" and r.quality.passed
+        assert {h.level for h in r.history} == {0, 1, 2}
+
+
+def test_single_level_is_not_enough(lidar):
+    """The same guesses at 0.25 m only: 7 of 12 end in a local optimum ~0.9 deg off (measured), so the
+    pyramid is what makes the test above pass; the successes are as accurate."""
+    res = _errors_from_guesses(lidar, 0.25, **FIXED)
+    ok = [et < 0.05 and er < 0.5 for et, er, _ in res]
+    assert not all(ok)
+    assert all(er < 0.25 for (_, er, _), good in zip(res, ok, strict=True) if good)
+
+
+def test_once_estimated_scale(lidar):
+    """kernel_scale=None: Open3D keeps one kernel for the pyramid, so the MAD scale is estimated once at
+    the initial pose (0.18-0.59 m here). Measured: all 12 within 1.7 cm, but 5 of 12 end ~1 deg off
+    (the no-kernel optimum); a fixed scale avoids it (test above). If this starts to find all 12,
+    update the module docstring."""
+    res = _errors_from_guesses(lidar, PYRAMID, variant="point_to_plane", kernel="huber")
+    assert all(et < 0.05 and r.converged for et, _, r in res)
+    scales = {r.history[0].kernel_scale for _, _, r in res}
+    assert len(scales) == len(res) and min(scales) > 0.1  # one scale per run, from its own initial pose
+    assert sum(er < 0.5 for _, er, _ in res) < len(res)
+
+
+def test_lidar_swap_gives_the_inverse(lidar):
+    src, tgt, T = lidar
+    kw = dict(backend="open3d_tensor", voxel_size=PYRAMID, **FIXED)
+    fwd = reg.align(src, tgt, **kw)
+    bwd = reg.align(tgt, src, **kw)
+    et, er = pose_errors(fwd.T_target_source, T)
+    assert et < 0.05 and np.degrees(er) < 0.5, (et, np.degrees(er))
+    et, er = pose_errors(bwd.T_target_source, lie.inverse(T))
+    assert et < 0.05 and np.degrees(er) < 0.5, (et, np.degrees(er))
+    et, er = pose_errors(fwd.T_target_source @ bwd.T_target_source, np.eye(4))
+    assert et < 0.02 and np.degrees(er) < 0.2, (et, np.degrees(er))
+
+
+@pytest.mark.parametrize("guess", [0, 1])
+def test_lidar_same_pose_as_legacy_open3d_and_ours(lidar, guess):
+    """Same clouds, normals and gate, no kernel, one level: the three run Gauss-Newton on the same
+    point-to-plane cost with the same nearest neighbours, whose fixed point they reach to rounding
+    (both Open3D criteria stop only once the step is at rounding level here). Measured: <= 2e-14 m
+    and rad apart; 1e-9 leaves room for other summation orders (thread counts)."""
+    src, tgt, T = lidar
+    init = np.eye(4) if guess == 0 else T @ lie.exp(perturbations()[1])
+    kw = dict(variant="point_to_plane", voxel_size=0.25, kernel="none", init=init, max_iterations=200, **TIGHT)
+    poses = {b: reg.align(src, tgt, backend=b, **kw).T_target_source for b in ("open3d_tensor", "open3d", "native")}
+    for other in ("open3d", "native"):
+        et, er = pose_errors(poses["open3d_tensor"], poses[other])
+        assert et < 1e-9 and er < 1e-9, (other, et, er)
+
+
+# --------------------------------------------------------------------------- exact answers
+@pytest.mark.parametrize("voxel", [None, 0.05])
+@pytest.mark.parametrize("variant", ["point_to_point", "point_to_plane"])
+def test_recovers_known_pose(corner, variant, voxel):
+    src, tgt, T = corner
+    kw = {"kernel": "none", "trim_ratio": 1.0, "max_iterations": 200} if variant == "point_to_point" else {}
+    r = reg.align(src, tgt, variant=variant, backend="open3d_tensor", voxel_size=voxel, **kw)
+    et, er = pose_errors(r.T_target_source, T)
+    assert et < 1e-3 and np.degrees(er) < 0.05, (et, np.degrees(er))
+    assert r.backend == "open3d_tensor" and r.variant == variant
+    assert r.converged and r.stop_reason == "cost_change"
+    assert r.iterations == len(r.history) > 0
+    assert_complete(r)
+
+
+@pytest.mark.parametrize("kernel", ["huber", "cauchy", "geman_mcclure", "tukey", "welsch"])
+def test_kernels_are_ours(corner, kernel):
+    """With a fixed scale, Open3D's tensor kernels reach our IRLS fixed point (GMLoss(c^2), and Welsch
+    as GeneralizedLoss(c / sqrt 2, alpha -> -inf)). Measured <= 1.3e-6: IRLS converges linearly, and
+    the two stop on different criteria. (A 0.3 m gate: the radius search at 1 m takes 3x longer.)"""
+    src, tgt, _ = corner
+    kw = dict(variant="point_to_plane", kernel=kernel, kernel_scale=0.002, max_iterations=100, normal_k=7,
+              max_correspondence_distance=0.3, **TIGHT)
+    et, er = pose_errors(reg.align(src, tgt, backend="open3d_tensor", **kw).T_target_source,
+                         reg.align(src, tgt, backend="native", **kw).T_target_source)
+    assert et < 1e-5 and er < 1e-5, (kernel, et, er)
+
+
+def test_records(lidar):
+    """Point-to-point records: Open3D's fitness and RMSE are our inlier count and cost; levels and
+    steps follow the pyramid; point-to-plane records have no cost (Open3D reports point-to-point RMSE)."""
+    src, tgt, _ = lidar
+    r = reg.align(src, tgt, variant="point_to_point", backend="open3d_tensor", voxel_size=PYRAMID,
+                  kernel="none", trim_ratio=1.0, max_iterations=200)
+    h = r.history
+    assert [x.level for x in h] == sorted(x.level for x in h) and {x.level for x in h} == {0, 1, 2}
+    assert r.converged and h[-1].step_translation < 1e-6  # its last step is (nearly) zero, so ...
+    assert h[-1].n_inliers == r.n_inliers  # ... its pairs are those of the final pose
+    assert abs(h[-1].cost - r.inlier_rmse**2) < 1e-9 * r.inlier_rmse**2
+    assert all(x.kernel_scale is None and np.isfinite(x.step_translation + x.step_rotation) for x in h)
+    p = reg.align(src, tgt, variant="point_to_plane", backend="open3d_tensor", voxel_size=0.25, kernel="huber",
+                  kernel_scale=0.05)
+    assert p.history and all(np.isnan(x.cost) and x.kernel_scale == 0.05 for x in p.history)
+
+
+# --------------------------------------------------------------------------- what the loop is handed
+def _inputs(src, tgt, variant="point_to_plane", **overrides):
+    icp = ICP(resolve_config(variant=variant, backend="open3d_tensor", **overrides))
+    s, t = icp._prepare(Cloud(src), "source"), icp._prepare(Cloud(tgt), "target")
+    return icp, s.cloud, t.cloud
+
+
+def test_pairs_are_ours_at_the_final_pose(corner):
+    """Open3D's finest scale is our finest level point for point: its pairs are our nearest neighbours."""
+    src, tgt, _ = corner
+    icp, s, t = _inputs(src, tgt, kernel="none", voxel_size=0.05)
+    levels = [Level(1, 0.1, 1.0, 30), Level(1, 0.05, 0.5, 30)]
+    out = tensor.run_pyramid(icp, levels, s, t, np.eye(4))
+    s_l, t_l = icp._level_clouds(s, t, levels[-1], {})
+    sel, tidx = out.pairs
+    _, idx = KDTreeMatcher(t_l.points, None).match(lie.transform_points(out.T, s_l.points), 0.5)
+    assert np.array_equal(sel, np.flatnonzero(idx >= 0)) and np.array_equal(tidx, idx[sel])
+
+
+def test_no_correspondences_gives_back_the_input_pose(corner):
+    """Open3D returns the identity when nothing is within the gate; we return the pose and say why."""
+    src, tgt, _ = corner
+    icp, s, t = _inputs(src, tgt, kernel="none")
+    T0 = np.eye(4)
+    T0[:3, 3] = [50.0, 0.0, 0.0]
+    out = tensor.run_pyramid(icp, [Level(1, None, 0.5, 30)], s, t, T0)
+    assert out.stop_reason == "too_few_correspondences" and out.pairs is None
+    assert np.array_equal(out.T, T0)
+
+
+def test_nan_gives_back_the_input_pose(corner, monkeypatch):
+    src, tgt, _ = corner
+    icp, s, t = _inputs(src, tgt, kernel="none")
+    real = tensor._treg.multi_scale_icp
+
+    class Poisoned:
+        def __init__(self, res):
+            self.res = res
+            self.transformation = o3d.core.Tensor(np.full((4, 4), np.nan))
+
+        def __getattr__(self, name):
+            return getattr(self.res, name)
+
+    monkeypatch.setattr(tensor._treg, "multi_scale_icp", lambda *a: Poisoned(real(*a)))
+    T0 = lie.exp(np.array([0.01, 0.0, 0.0, 0.0, 0.0, 0.001]))
+    out = tensor.run_pyramid(icp, [Level(1, None, 0.5, 30)], s, t, T0)
+    assert out.stop_reason == "backend_nan" and out.pairs is None and np.array_equal(out.T, T0)
+
+
+def test_iteration_cap_is_not_convergence(corner):
+    src, tgt, _ = corner
+    r = reg.align(src, tgt, variant="point_to_plane", backend="open3d_tensor", max_iterations=1)
+    assert not r.converged and r.stop_reason == "max_iterations" and r.iterations == 1
+
+
+def test_threads_are_applied(corner):
+    src, tgt, _ = corner
+    reg.align(src, tgt, variant="point_to_plane", backend="open3d_tensor", threads=1, voxel_size=0.1)
+    assert o3d.utility.get_max_threads() == 1
+    reg.align(src, tgt, variant="point_to_plane", backend="open3d_tensor", voxel_size=0.1)
+    assert o3d.utility.get_max_threads() > 0
+
+
+# --------------------------------------------------------------------------- degeneracy
+def test_planar_scene_is_flagged_degenerate(plane):
+    """x, y and yaw are free: Open3D's exactly singular 6x6 system ends the run ("singular_system",
+    not an error), and our diagnostics find the three directions."""
+    src, tgt = plane
+    r = reg.align(src, tgt, variant="point_to_plane", backend="open3d_tensor")
+    assert r.stop_reason == "singular_system" and not r.converged
+    assert np.all(np.isfinite(r.T_target_source))
+    D = r.degenerate_directions
+    assert D.shape == (3, 6), D
+    in_plane = D[:, [0, 1, 5]]
+    assert np.allclose(np.linalg.norm(in_plane, axis=1), 1.0, atol=1e-6)
+    assert np.linalg.matrix_rank(in_plane, tol=1e-3) == 3
+    assert r.is_degenerate and not r.quality.passed
+
+
+# --------------------------------------------------------------------------- unsupported options
+@pytest.mark.parametrize(
+    ("variant", "overrides", "message"),
+    [
+        ("gicp", {}, "variant='gicp'"),
+        ("point_to_point", {"kernel": "huber", "trim_ratio": 1.0}, "kernel='huber'"),
+        ("point_to_plane", {"trim_ratio": 0.9}, "trim_ratio"),
+        ("point_to_plane", {"mutual": True}, "mutual"),
+        ("point_to_plane", {"normal_gate_deg": 30.0}, "normal_gate_deg"),
+        ("point_to_plane", {"tikhonov": 1e-3}, "tikhonov"),
+        ("point_to_plane", {"correspondence": "projective"}, "correspondence"),
+        ("point_to_plane", {"pyramid": [{"stride": 2}]}, "stride"),
+        ("point_to_plane", {"voxel_size": 0.05, "pyramid": [{"max_iterations": 5}]}, "strictly decreasing"),
+        ("point_to_plane", {"voxel_size": [0.1, 0.1]}, "strictly decreasing"),
+    ],
+)
+def test_unsupported_options_raise(corner, variant, overrides, message):
+    src, tgt, _ = corner
+    with pytest.raises(RegistrationError, match=message) as info:
+        reg.align(src[:500], tgt[:500], variant=variant, backend="open3d_tensor", **overrides)
+    assert "open3d_tensor" in str(info.value)
+
+
+def test_2d_clouds_are_refused():
+    pts = room_corner(300)[:, :2]
+    with pytest.raises(RegistrationError, match="3D clouds only"):
+        reg.align(pts, pts, variant="point_to_point", backend="open3d_tensor", kernel="none", trim_ratio=1.0)
