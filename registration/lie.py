@@ -226,10 +226,15 @@ def is_rigid(T: np.ndarray, atol: float = 1e-6) -> bool:
         return False
     d = T.shape[0] - 1
     R = T[:d, :d]
-    bottom = np.zeros(d + 1)
-    bottom[-1] = 1.0
-    return bool(
-        np.allclose(R.T @ R, np.eye(d), atol=atol)
-        and abs(np.linalg.det(R) - 1.0) < atol
-        and np.allclose(T[d], bottom, atol=atol)
-    )
+    # plain arithmetic rather than np.allclose / np.linalg.det: this runs once per registration,
+    # where 0.2 ms of checks is a tenth of a 2D scan match
+    if float(np.abs(R.T @ R - np.eye(d)).max()) > atol:
+        return False
+    r = R.tolist()
+    if d == 2:
+        det = r[0][0] * r[1][1] - r[0][1] * r[1][0]
+    else:
+        det = (r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1]) - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
+               + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0]))
+    bottom = np.abs(T[d]).tolist()
+    return abs(det - 1.0) < atol and max(bottom[:-1], default=0.0) <= atol and abs(T[d, d] - 1.0) <= atol

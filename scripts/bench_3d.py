@@ -291,7 +291,8 @@ class _TimedBackend:
             self.features = module.features
         if hasattr(module, "run_pyramid"):
             self.run_pyramid = self._timed(module.run_pyramid)
-        self.run_level = self._timed(module.run_level)
+        if hasattr(module, "run_level"):
+            self.run_level = self._timed(module.run_level)
 
     def _timed(self, fn):
         def run(*a, **kw):
@@ -339,6 +340,7 @@ def our_configs(wl: Workload, threads: int, vgicp_voxel: float):
                                            voxel_size=[4 * wl.voxel, 2 * wl.voxel, wl.voxel])))
     for backend in ("open3d", "small_gicp"):
         out += [(f"ours/{backend}/{v}", v, cfg(v, backend)) for v in VARIANTS]
+    out += [(f"ours/open3d_tensor/{v}", v, cfg(v, "open3d_tensor")) for v in VARIANTS if v != "gicp"]  # no GICP
     out.append(("ours/small_gicp/vgicp", f"gicp, vgicp_resolution {vgicp_voxel:g} m",
                 cfg("gicp", "small_gicp", vgicp_resolution=vgicp_voxel)))
     return out
@@ -407,6 +409,39 @@ def reference_method(cfg, wl: Workload, threads: int) -> Method | None:
                 r = reg.registration_generalized_icp(a, b, dmax, Tc, reg.TransformationEstimationForGeneralizedICP(eps),
                                                      crit)
             T = np.asarray(r.transformation)
+            dt = time.perf_counter() - t0
+            return Sample(0.0, dt, back @ T @ fwd, None, ns, nt)
+    elif cfg.backend == "open3d_tensor":
+        import open3d as o3d
+
+        from registration.backends import open3d_tensor_backend as tb
+
+        treg = o3d.t.pipelines.registration
+        sp = np.array(s_l.points, order="C")
+        tp = np.array(t_l.points, order="C")
+        tn = None if t_l.normals is None else np.array(tb._oriented(t_l.normals, t_l.points), order="C")
+        est_kernel = None
+        if v == "point_to_plane" and cfg.kernel != "none":
+            from registration.backends import open3d_backend as ob
+
+            sc = cfg.kernel_scale if cfg.kernel_scale is not None else ob._initial_scale(cfg, s_l, t_l, Tc, dmax)
+            est_kernel = tb.robust_kernel(cfg.kernel, sc)
+
+        def run() -> Sample:
+            t0 = time.perf_counter()
+            a = o3d.t.geometry.PointCloud(o3d.core.Tensor(sp))
+            b = o3d.t.geometry.PointCloud(o3d.core.Tensor(tp))
+            if v == "point_to_point":
+                est = treg.TransformationEstimationPointToPoint()
+            else:
+                b.point.normals = o3d.core.Tensor(tn)
+                est = (treg.TransformationEstimationPointToPlane() if est_kernel is None
+                       else treg.TransformationEstimationPointToPlane(est_kernel))
+            crit = [treg.ICPConvergenceCriteria(relative_fitness=cfg.cost_tolerance, relative_rmse=cfg.cost_tolerance,
+                                                max_iteration=level.max_iterations)]
+            r = treg.multi_scale_icp(a, b, o3d.utility.DoubleVector([-1.0]), crit, o3d.utility.DoubleVector([dmax]),
+                                     o3d.core.Tensor(Tc), est)
+            T = np.asarray(r.transformation.numpy())
             dt = time.perf_counter() - t0
             return Sample(0.0, dt, back @ T @ fwd, None, ns, nt)
     else:
@@ -682,8 +717,8 @@ def report(out: Output, wls: list[Workload], methods: dict[str, list[Method]]) -
                             f"{fmt_ms(a.total())} / {fmt_ms(b.total())}",
                             f"{v} ({ratio:.2f}x{', ' + ' + '.join(why) if why else ''})"])
         # (2)
-        pairs2 = [(f"ours/{b_}/{v_}", f"ref/{b_}/{v_}", f"{b_} {v_}") for b_ in ("open3d", "small_gicp")
-                  for v_ in VARIANTS]
+        pairs2 = [(f"ours/{b_}/{v_}", f"ref/{b_}/{v_}", f"{b_} {v_}")
+                  for b_ in ("open3d", "open3d_tensor", "small_gicp") for v_ in VARIANTS]
         pairs2.append(("ours/small_gicp/vgicp", "ref/small_gicp/gicp-vgicp", "small_gicp gicp (VGICP)"))
         for ko, kr, name in pairs2:
             if True:
