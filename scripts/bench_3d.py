@@ -319,7 +319,7 @@ def ours_method(key: str, label: str, cfg, wl: Workload, TimedICP) -> Method:
     return Method(key, group, label, run)
 
 
-def our_configs(wl: Workload, threads: int, vgicp_voxel: float):
+def our_configs(wl: Workload, threads: int, vgicp_voxel: float, tensor_min_voxel: float):
     """(key, label, ICPConfig) of every configuration of ours run on ``wl``."""
     from registration import resolve_config
 
@@ -340,7 +340,8 @@ def our_configs(wl: Workload, threads: int, vgicp_voxel: float):
                                            voxel_size=[4 * wl.voxel, 2 * wl.voxel, wl.voxel])))
     for backend in ("open3d", "small_gicp"):
         out += [(f"ours/{backend}/{v}", v, cfg(v, backend)) for v in VARIANTS]
-    out += [(f"ours/open3d_tensor/{v}", v, cfg(v, "open3d_tensor")) for v in VARIANTS if v != "gicp"]  # no GICP
+    if wl.voxel is not None and wl.voxel >= tensor_min_voxel:  # its radius search: minutes at full resolution
+        out += [(f"ours/open3d_tensor/{v}", v, cfg(v, "open3d_tensor")) for v in VARIANTS if v != "gicp"]  # no GICP
     out.append(("ours/small_gicp/vgicp", f"gicp, vgicp_resolution {vgicp_voxel:g} m",
                 cfg("gicp", "small_gicp", vgicp_resolution=vgicp_voxel)))
     return out
@@ -620,7 +621,7 @@ def kiss_method(wl: Workload, args) -> Method:
 
 def build_methods(wl: Workload, args, TimedICP) -> list[Method]:
     ms = []
-    for key, label, cfg in our_configs(wl, args.threads, args.vgicp_voxel):
+    for key, label, cfg in our_configs(wl, args.threads, args.vgicp_voxel, args.tensor_min_voxel):
         ms.append(ours_method(key, label, cfg, wl, TimedICP))
         if cfg.backend != "native":
             ref = reference_method(cfg, wl, args.threads)

@@ -80,6 +80,7 @@ _reg = o3d.pipelines.registration
 _V3 = o3d.utility.Vector3dVector
 _KERNELS = {"huber": _reg.HuberLoss, "cauchy": _reg.CauchyLoss, "tukey": _reg.TukeyLoss, "geman_mcclure": _reg.GMLoss}
 NAME = "open3d"
+_SCALE_SAMPLE = 2000
 
 
 def _set_threads(threads: int | None) -> None:
@@ -141,8 +142,14 @@ def _attach_covariances(source, target, src_o3d, tgt_o3d) -> float:
 
 
 def _initial_scale(cfg, source, target, T: np.ndarray, dmax: float, voxel: float | None = None) -> float:
-    """MAD kernel scale of the point-to-plane residuals of the nearest neighbours at pose ``T``."""
-    src_t = source.points @ T[:3, :3].T + T[:3, 3]
+    """MAD kernel scale of the point-to-plane residuals of the nearest neighbours at pose ``T``.
+
+    From at most ``_SCALE_SAMPLE`` source points (an even stride): the median of a few thousand
+    residuals is within a few per cent of the full one, and the search is then a fraction of the
+    cost (it is overhead Open3D itself does not have).
+    """
+    step = max(1, len(source) // _SCALE_SAMPLE)
+    src_t = source.points[::step] @ T[:3, :3].T + T[:3, 3]
     _, idx = KDTreeMatcher(target.points, cfg.threads).match(src_t, dmax)
     ok = idx >= 0
     r = np.einsum("ij,ij->i", src_t[ok] - target.points[idx[ok]], target.normals[idx[ok]])

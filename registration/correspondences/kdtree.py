@@ -12,11 +12,14 @@ pair at 0.25 m voxels, ~6k and ~13k points, one batch query of every source poin
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 from scipy.spatial import cKDTree
 
 # Below this many query points a thread pool costs more than it saves (measured on 2 cores).
 _PARALLEL_FROM = 20000
+_PARALLEL_BUILD_FROM = 4000
 
 try:  # optional fast 3D index
     import small_gicp as _sg
@@ -40,7 +43,9 @@ class KDTreeMatcher:
         self.threads = threads
         self.dim = int(target_points.shape[1])
         if self.dim == 3 and _sg is not None:
-            self.sg_tree = _sg.KdTree(np.asarray(target_points, dtype=np.float64), 1)
+            # a parallel build pays from a few thousand points (6k: 1.08 ms on one thread, 0.61 on two)
+            nb = threads or ((os.cpu_count() or 1) if self.n_target >= _PARALLEL_BUILD_FROM else 1)
+            self.sg_tree = _sg.KdTree(np.asarray(target_points, dtype=np.float64), int(nb))
             self.tree = None
         else:
             self.sg_tree = None

@@ -436,7 +436,8 @@ class ICP:
                 stop_reason = criteria.fixed_point(solve_increment(H, g, None), cfg)
             n_in = int(inl.sum())
             rmse = float(np.sqrt(np.mean(r[inl] ** 2))) if n_in else float("inf")
-            L = float(np.sqrt(np.mean(np.sum(pairs.src[inl] ** 2, axis=1)))) if n_in else 1.0
+            s_in = pairs.src[inl]
+            L = float(np.sqrt(np.einsum("ij,ij->", s_in, s_in) / n_in)) if n_in else 1.0
             deg = analyse_degeneracy(H, L, cfg.degeneracy_threshold)
             cov, sigma2 = covariance_from_hessian(H, r, w, (deg.eigenvalues, deg.eigenvectors))
         else:
