@@ -5,8 +5,10 @@ transforms). With numpy's OpenBLAS on its default thread count, its worker threa
 these calls and compete for the cores with the kd-tree queries (small_gicp, OpenMP) and Open3D.
 Measured on this project's 2-core machine, native point-to-plane with trimming and Huber on the
 simulated 64-beam pair at 0.25 m voxels (17 iterations): 174 ms with 2 BLAS threads, 95 ms with one.
-The limit is applied with ``threadpoolctl`` for the duration of ``ICP.register`` only (~10 us to
-enter and leave), so the caller's own numpy keeps its settings.
+The limit is applied with ``threadpoolctl`` for the duration of ``ICP.register`` only, so the
+caller's own numpy keeps its settings; and only for our own loop on clouds of 20k points or more:
+entering and leaving costs ~0.15 + 0.5 ms once OpenBLAS's workers exist (restoring the thread
+count restarts them), a quarter of a 2D scan match, and the library backends do little BLAS work.
 """
 
 from __future__ import annotations

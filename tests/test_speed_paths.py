@@ -57,9 +57,10 @@ def test_register_runs_with_one_blas_thread_and_restores_it():
 
     before = _blas_threads()
     rng = np.random.default_rng(0)
-    pts = rng.random((300, 3)) * [4.0, 3.0, 1.0]
+    pts = rng.random((20000, 3)) * [4.0, 3.0, 1.0]  # the limit applies from 20k points
     T = lie.exp(np.r_[0.05, -0.02, 0.01, 0.0, 0.0, 0.03])
-    r = reg.ICP(resolve_config(variant="point_to_point", kernel="none", trim_ratio=1.0), inspector=Spy()).register(
+    cfg = resolve_config(variant="point_to_point", kernel="none", trim_ratio=1.0, max_correspondence_distance=None)
+    r = reg.ICP(cfg, inspector=Spy()).register(
         Cloud(pts), Cloud(pts @ T[:3, :3].T + T[:3, 3])
     )
     assert r.converged

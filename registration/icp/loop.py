@@ -44,6 +44,7 @@ from ..weighting import kernel_weights, mad_scale, normal_gate, trim
 from . import criteria
 from .multiscale import Level, build_levels
 
+_BLAS_LIMIT_FROM = 20000  # points in the larger input cloud
 _VARIANT_DIMS = {"point_to_line": (2,), "point_to_plane": (3,), "point_to_point": (2, 3), "gicp": (2, 3)}
 
 
@@ -265,8 +266,12 @@ class ICP:
         -------
         Result
         """
-        with single_blas_thread():
-            return self._register(source, target, init, prior_pose, prior_information)
+        # our loop on large clouds: one BLAS thread (see registration._threads); elsewhere the
+        # ~0.6 ms of switching OpenBLAS's thread count and back costs more than it saves
+        if self.backend is None and max(len(source), len(target)) >= _BLAS_LIMIT_FROM:
+            with single_blas_thread():
+                return self._register(source, target, init, prior_pose, prior_information)
+        return self._register(source, target, init, prior_pose, prior_information)
 
     def _register(self, source, target, init, prior_pose, prior_information) -> Result:
         cfg = self.cfg
