@@ -93,8 +93,8 @@ def test_voxel_downsample_keeps_open3d_voxels(lidar):
 
 def test_kernel_scale_floor():
     cfg = ICPConfig(variant="point_to_plane", kernel="huber")
-    assert kernel_scale_floor(cfg, 0.25) == (0.05, 0.005)
-    assert kernel_scale_floor(cfg, 0.01) == (0.005, 0.005)
+    assert kernel_scale_floor(cfg, 0.25) == (0.25, 0.005)
+    assert kernel_scale_floor(cfg, 0.004) == (0.005, 0.005)
     assert kernel_scale_floor(cfg, None) == (0.005, 0.005)
     fixed = ICPConfig(variant="point_to_plane", kernel="huber", kernel_scale_min=0.002)
     assert kernel_scale_floor(fixed, 0.25) == (0.002, 0.002)
@@ -103,7 +103,7 @@ def test_kernel_scale_floor():
 def test_annealed_floor_converges_faster_to_the_same_pose():
     """Simulated 64-beam pair, 1 m / 2 deg from the truth, point-to-plane + trimming + Huber at 0.25 m.
 
-    Measured: 17 iterations with a fixed 5 mm floor, 11 annealing from voxel / 5; both end
+    Measured: 17 iterations with a fixed 5 mm floor, 7 annealing from the voxel size; both end
     within 1 mm / 0.01 deg of the exact truth.
     """
     from registration.simulate import lidar_pair
@@ -117,7 +117,7 @@ def test_annealed_floor_converges_faster_to_the_same_pose():
         assert r.converged and et < 1e-3 and er < 0.01, (r.iterations, et, er)
     assert annealed.iterations < fixed.iterations
     scales = [h.kernel_scale for h in annealed.history]
-    assert scales[0] >= 0.05 and min(scales) < 0.05
+    assert scales[0] >= 0.25 and min(scales) < 0.05
 
 
 def test_closed_form_point_to_point_sums_match_the_jacobian():

@@ -101,7 +101,7 @@ class ICPConfig(_Strict):
     )
     kernel_scale_min: float | None = Field(
         None, ge=0,
-        description="Floor of the MAD kernel scale (residual units). None: 0.005, annealed from voxel/5 on level 1.",
+        description="Floor of the MAD kernel scale (residual units). None: 5 mm, annealed from the voxel size.",
     )
     vgicp_resolution: float | None = Field(
         None, gt=0,
@@ -174,21 +174,23 @@ def kernel_scale_floor(cfg: ICPConfig, voxel: float | None) -> tuple[float, floa
     Returns ``(start, end)``: the loop's first level anneals its floor from ``start`` to ``end``,
     halving it every iteration (graduated robustness, as in graduated non-convexity, Yang et al.
     2020, "GNC for robust spatial perception"); later levels, and the diagnostics, use ``end``.
-    ``end`` is ``cfg.kernel_scale_min`` (default 5 mm); ``start`` is a fifth of the voxel size when
-    that is larger and ``kernel_scale_min`` was not set (else ``end``: no annealing).
+    ``end`` is ``cfg.kernel_scale_min`` (default 5 mm); ``start`` is the voxel size when that is
+    larger and ``kernel_scale_min`` was not set (else ``end``: no annealing).
 
     Why: far from the solution the MAD of the many pairs that already fit (the ground) sets a
     scale of millimetres, and IRLS then treats every wall still a metre from its place as an
-    outlier and crawls (weights ~ c / |r|, an L1 regime). Measured with point-to-plane, trimming 0.9
-    and Huber at 0.25 m voxels on the simulated 64-beam pair (1.0 m / 2 deg initial error): a 5 mm
-    floor took 17 iterations (0.4 mm error), a fixed voxel / 5 floor 8 (but 1.7 mm, and 0.052 deg
-    on the 32-beam test pair against 0.030), annealing from voxel / 5 11 iterations (0.4 mm). On the
-    real lidar pair the MAD scale is above these floors (8 iterations, 12.7 mm, either way).
+    outlier and crawls (weights ~ c / |r|, an L1 regime); residuals below the sampling resolution
+    are no evidence of an outlier. Measured with point-to-plane, trimming 0.9 and Huber at 0.25 m
+    voxels on the simulated 64-beam pair (1.0 m / 2 deg initial error): a fixed 5 mm floor took
+    17 iterations (0.4 mm error); a fixed floor of voxel / 5 took 8 but ended less accurate (1.7 mm
+    there, 0.052 deg against 0.030 on the 32-beam test pair); annealing from voxel / 5 took 11,
+    from voxel / 2 10, from the voxel size 7, from twice or four times the voxel 9 and 10, all at
+    0.4 mm. On the real lidar pair: 7 iterations against 8, the same pose to 0.1 mm.
     """
     end = 0.005 if cfg.kernel_scale_min is None else cfg.kernel_scale_min
     if cfg.kernel_scale_min is not None or voxel is None:
         return end, end
-    return max(end, voxel / 5.0), end
+    return max(end, float(voxel)), end
 
 
 # The recommended configuration of each variant: what a user who names only the variant gets.
