@@ -27,9 +27,11 @@ rotation angle in degrees)
 
 Methods (the ICP objects, loaded clouds and any converted inputs are built outside the timers)
 ----------------------------------------------------------------------------------------------
-* ``ours native|open3d|small_gicp``: ``ICP(resolve_config(variant=v, voxel_size=..., threads=n,
-  backend=b)).register(source, target, init)`` with the variant's (backend's) recommended
-  defaults, for point_to_point / point_to_plane / gicp; native point_to_plane with
+* ``ours native|open3d|open3d_tensor|small_gicp``: ``ICP(resolve_config(variant=v, voxel_size=...,
+  threads=n, backend=b)).register(source, target, init)`` with the variant's (backend's)
+  recommended defaults, for point_to_point / point_to_plane / gicp (open3d_tensor: no gicp, and
+  only at voxels >= ``--tensor-min-voxel``); small_gicp gicp with ``vgicp_resolution=--vgicp-voxel``
+  (VGICP); native point_to_plane with
   ``trim_ratio=0.9, kernel="huber"``; the presets ``configs/point_to_plane.yaml`` and
   ``configs/gicp.yaml`` (voxels 1 / 0.5 / 0.25 m; on the 0.5 m workload scaled to 2 / 1 / 0.5 m;
   not run at full resolution, which a voxel list cannot express). The call is timed as a whole
@@ -37,16 +39,20 @@ Methods (the ICP objects, loaded clouds and any converted inputs are built outsi
   the preparation the loop runs, ``ICP._prepare`` (drop invalid points, crop, centre) and
   ``ICP._level_clouds`` (voxel downsampling, normals, covariances): ``prep``. ``reg = total -
   prep``: the kd-tree build, the iterations and the final diagnostics. Of ``reg``, ``loop`` is
-  ``ICP._run_level`` (native) or the backend's ``run_level`` (library call plus its conversions
-  and checks), ``diag`` is ``ICP._diagnose`` (one association, Hessian, covariance, degeneracy,
-  quality gates at the final pose), which the peers do not compute.
+  ``ICP._run_level`` (native) or the backend's ``run_level`` / ``run_pyramid`` (library call plus
+  its conversions and checks), ``diag`` is ``ICP._diagnose`` (one association or the backend's own
+  final system, Hessian, covariance, degeneracy, quality gates at the final pose), which the peers
+  do not compute. A backend's ``features`` (small_gicp: its own normals / covariances, point
+  clouds, tree and VGICP voxel map, made during ``_level_clouds``) count as ``prep``.
 * ``direct, our inputs`` (for target 2): exactly the library calls our Open3D / small_gicp
   backend makes, with the same parameters, on the same prepared (centred, downsampled) points,
   normals and covariances our preparation produced (prepared outside the timer; Open3D's GICP gets
   the normals our backend derives from our covariances, its Huber point-to-plane the kernel scale
-  our backend would estimate): Open3D ``PointCloud`` construction + ``registration_icp`` /
-  ``registration_generalized_icp``; small_gicp ``PointCloud`` + ``KdTree`` + ``estimate_normals``
-  / ``estimate_covariances`` + ``align``. ``dT`` in the wrapper table checks it is the same work:
+  our backend would estimate, outside the timer): Open3D ``PointCloud`` construction +
+  ``registration_icp`` / ``registration_generalized_icp``; Open3D tensor ``PointCloud`` +
+  ``multi_scale_icp`` with one scale (single-level workloads only); small_gicp ``align`` on the
+  very objects our backend's ``features`` made during our preparation (so, like the backend's
+  ``reg``, it excludes them). ``dT`` in the wrapper table checks it is the same work:
   the pose difference to our backend's result.
 * ``Open3D`` (legacy pipelines, called as a user would, from the raw points): prepare =
   ``PointCloud`` + ``voxel_down_sample`` + ``estimate_normals(KNN(--peer-k))`` (target only for
@@ -91,8 +97,8 @@ Targets (measured in this run, one row per workload, PASS / MISS with the figure
 (1) our native point_to_plane with trimming + Huber: ``reg`` <= 1.0x the ``reg`` of Open3D's plain
     ``registration_icp`` point-to-plane, at equal or better accuracy (both errors <= Open3D's +
     1 mm / 0.01 deg).
-(2) ``reg`` of each Open3D / small_gicp backend configuration <= 1.10x the ``direct, our inputs``
-    call (wrapper overhead, diagnostics included).
+(2) ``reg`` of each Open3D / Open3D tensor / small_gicp backend configuration <= 1.10x the
+    ``direct, our inputs`` call (wrapper overhead, diagnostics included).
 (3) the fastest of our configurations (any backend, variant, preset; ``prep + reg``) whose errors
     are GICP-class (both <= the worse of small_gicp GICP's and VGICP's on that workload + 1 mm /
     0.01 deg) is within 1.2x of small_gicp VGICP's ``prep + reg``.
