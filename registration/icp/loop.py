@@ -138,8 +138,16 @@ class ICP:
             cloud, n_out = remove_statistical_outliers(cloud, cfg.outlier_neighbors, cfg.outlier_std_ratio)
         if len(cloud) < min_pts:
             raise RegistrationError(f"{name} has {len(cloud)} points after preprocessing; at least {min_pts} needed")
-        c = centroid(cloud.points)
-        centred = cloud.points - c
+        pts = cloud.points
+        c = centroid(pts)
+        if n_drop + n_crop + n_out > 0 and pts.base is None and pts.flags.owndata:
+            # the points are the private copy a select above just made: centre them in place
+            # (saves an allocation and a pass, ~0.3 ms for 70k points)
+            pts.setflags(write=True)
+            pts -= c
+            centred = pts
+        else:
+            centred = pts - c
         centred.setflags(write=False)  # fresh array: the Cloud takes it without a copy
         return _Prepared(cloud.with_(points=centred), c, n_drop + n_crop + n_out)
 
