@@ -80,16 +80,24 @@ def test_single_level_is_not_enough(lidar):
     assert all(er < 0.25 for (_, er, _), good in zip(res, ok, strict=True) if good)
 
 
-def test_once_estimated_scale(lidar):
+def test_once_estimated_scale_is_capped_at_a_fifth_of_the_voxel(lidar, monkeypatch):
     """kernel_scale=None: Open3D keeps one kernel for the pyramid, so the MAD scale is estimated once at
-    the initial pose (0.18-0.59 m here). Measured: all 12 within 1.7 cm, but 5 of 12 end ~1 deg off
-    (the no-kernel optimum); a fixed scale avoids it (test above). If this starts to find all 12,
-    update the module docstring."""
-    res = _errors_from_guesses(lidar, PYRAMID, variant="point_to_plane", kernel="huber")
-    assert all(et < 0.05 and r.converged for et, _, r in res)
-    scales = {r.history[0].kernel_scale for _, _, r in res}
-    assert len(scales) == len(res) and min(scales) > 0.1  # one scale per run, from its own initial pose
-    assert sum(er < 0.5 for _, er, _ in res) < len(res)
+    the initial pose (0.18-0.59 m here, measuring the initial error) and capped at finest voxel / 5.
+    Uncapped, 5 of these 12 end ~1 deg off (the least-squares optimum); capped, all 12 within bounds."""
+    res = _errors_from_guesses(lidar, PYRAMID, variant="point_to_plane")  # the default: Huber, MAD scale
+    assert all(et < 0.05 and er < 0.5 and r.converged for et, er, r in res), [(et, er) for et, er, _ in res]
+    assert {r.history[0].kernel_scale for _, _, r in res} == {0.05}
+    # the once-estimated MAD scales before the cap, one per initial pose
+    seen = []
+    real = tensor._initial_scale
+
+    def spy(*a, **k):
+        seen.append(real(*a, **k))
+        return seen[-1]
+
+    monkeypatch.setattr(tensor, "_initial_scale", spy)
+    _errors_from_guesses(lidar, PYRAMID, variant="point_to_plane")
+    assert len(seen) == 12 and min(seen) > 0.1
 
 
 def test_lidar_swap_gives_the_inverse(lidar):

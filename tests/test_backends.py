@@ -285,3 +285,30 @@ def test_lidar_pair(lidar, backend, variant):
     et, er = pose_errors(r.T_target_source, T)
     assert et < 0.05 and np.degrees(er) < 0.5, (et, np.degrees(er))
     assert r.converged and r.quality.passed, (r.stop_reason, r.quality.reasons)
+
+
+@pytest.mark.parametrize(
+    ("backend", "variant"),
+    [(b, v) for b in ("native", "open3d", "small_gicp", "open3d_tensor") for v in ("point_to_plane", "gicp")
+     if not (b == "open3d_tensor" and v == "gicp")],  # Open3D 0.20's tensor pipeline has no GICP
+)
+def test_lidar_pair_from_perturbed_guesses_on_every_backend(lidar, backend, variant):
+    """12 fixed-seed guesses up to 0.5 m / 10 deg off, each backend's recommended defaults, voxel pyramid
+    1 / 0.5 / 0.25 m: within 5 cm and 0.5 deg, converged; swapping source and target gives the inverse.
+
+    (A single 0.25 m level fails from the larger guesses on every backend: 4-6 of 12 within bounds.)"""
+    from test_3d import perturbations
+
+    src, tgt, T = lidar
+    icp = ICP(resolve_config(variant=variant, backend=backend, voxel_size=[1.0, 0.5, 0.25]))
+    s, t = Cloud(src), Cloud(tgt)
+    for xi in perturbations():
+        r = icp.register(s, t, init=T @ lie.exp(xi))
+        et, er = pose_errors(r.T_target_source, T)
+        assert et < 0.05 and np.degrees(er) < 0.5 and r.converged, (xi, et, np.degrees(er), r.stop_reason)
+    fwd = icp.register(s, t)
+    bwd = icp.register(t, s)
+    et, er = pose_errors(bwd.T_target_source, lie.inverse(T))
+    assert et < 0.05 and np.degrees(er) < 0.5, (et, np.degrees(er))
+    et, er = pose_errors(fwd.T_target_source @ bwd.T_target_source, np.eye(4))
+    assert et < 0.02 and np.degrees(er) < 0.2, (et, np.degrees(er))

@@ -50,15 +50,15 @@ Mapping of our variants
     re-estimates it by MAD every iteration) Open3D holds one fixed kernel for the whole pyramid,
     so the scale is estimated **once**, by ``open3d_backend._initial_scale`` (MAD of the
     point-to-plane residuals of the nearest neighbours within the finest gate, on the finest
-    clouds, at the initial pose). The legacy backend re-estimates it per level; here a far-off
-    initial pose leaves a large scale for all levels. Measured on the lidar pair (pyramid 1.0 /
-    0.5 / 0.25 m, gate 1 m, 12 guesses up to 0.5 m / 10 deg): the once-estimated scales were
+    clouds, at the initial pose), and capped at a fifth of the finest voxel size: a residual of
+    that size is already large for a correct pair at that sampling, whereas the MAD at a far-off
+    initial pose measures the initial error. Measured on the lidar pair (pyramid 1.0 / 0.5 /
+    0.25 m, gate 1 m, 12 guesses up to 0.5 m / 10 deg): the uncapped once-estimated scales were
     0.18-0.59 m, against 0.06 m for our loop's final MAD scale, and 5 of the 12 runs ended near
-    the no-kernel optimum, 0.9-1.1 deg off (translation within 1.7 cm); with ``kernel_scale=0.05``
-    all 12 ended within 1.2 cm / 0.21 deg, as our loop and the legacy backend do with MAD scales;
-    with no kernel 11 of 12 (and 12 of 12 on another seeded set of 12, where the once-estimated
-    Huber got 8), which is why this backend's recommended point-to-plane default has no kernel
-    (``BACKEND_DEFAULTS``). Without the pyramid (0.25 m only) 7 of the 12 fail either way.
+    the least-squares optimum, 0.9-1.1 deg off (translation within 1.7 cm); capped (0.05 m) all 12
+    ended within 1.2 cm / 0.21 deg, as our loop and the legacy backend do with per-level MAD
+    scales, and also on a second seeded set of 12 (no kernel: 11 and 12 of 12; uncapped Huber: 7
+    and 8). Without the pyramid (0.25 m only) 7 of the 12 fail either way.
 ``gicp``
     Not available: Open3D 0.20's tensor pipeline has no generalized-ICP estimator
     (``TransformationEstimationForGeneralizedICP`` exists only in the legacy pipeline); it raises
@@ -279,6 +279,8 @@ def run_pyramid(icp, levels, source, target, T: np.ndarray, cache: dict | None =
             scale = cfg.kernel_scale
             if scale is None:
                 scale = _initial_scale(cfg, src_l, tgt_l, T, gates[-1])
+                if levels[-1].voxel_size is not None:  # capped: see "Kernel scale" in the module docstring
+                    scale = min(scale, levels[-1].voxel_size / 5.0)
             est = _treg.TransformationEstimationPointToPlane(robust_kernel(cfg.kernel, scale))
 
     log: list[tuple[int, float, float, np.ndarray]] = []

@@ -204,17 +204,20 @@ BACKEND_DEFAULTS: dict[str, dict[str, dict]] = {
         "gicp": {"kernel": "none", "max_correspondence_distance": 1.0},
     },
     # the tensor pipeline has the legacy one's kernels (and Welsch) but no GICP: the backend refuses it.
-    # No kernel by default: multi_scale_icp keeps one kernel for the whole pyramid, so a MAD scale can
-    # only be estimated once, at the initial pose (0.18-0.59 m on the lidar pair); measured on the
-    # pair's pyramid from two sets of 12 guesses (0.5 m / 10 deg): no kernel 12/12 and 11/12 within
-    # 5 cm / 0.5 deg, Huber with that scale 8/12 and 7/12 (a fixed kernel_scale=0.05: 12/12 and 12/12).
+    # multi_scale_icp keeps one kernel for the whole pyramid: its MAD scale is estimated once, at the
+    # initial pose, and capped at finest voxel / 5 (see open3d_tensor_backend); on the lidar pair's
+    # pyramid from two sets of 12 guesses (0.5 m / 10 deg) 12/12 and 12/12 within 5 cm / 0.5 deg
+    # (no kernel: 11/12 and 12/12).
     "open3d_tensor": {
         "point_to_point": {"kernel": "none", "max_correspondence_distance": 0.5},
-        "point_to_plane": {"kernel": "none", "max_correspondence_distance": 1.0},
+        "point_to_plane": {"kernel": "huber", "max_correspondence_distance": 1.0},
     },
+    # small_gicp has no robust kernel, so the gate is its only outlier rejection. point_to_plane
+    # on the lidar pair's pyramid (1 / 0.5 / 0.25 m) from 12 guesses of 0.5 m / 10 deg: a 1 m gate
+    # ends all 12 at the least-squares optimum 0.9 deg off, 0.5 m all 12 within 1.5 cm / 0.25 deg.
     "small_gicp": {
         "point_to_point": {"kernel": "none", "max_correspondence_distance": 0.5},
-        "point_to_plane": {"kernel": "none", "max_correspondence_distance": 1.0},
+        "point_to_plane": {"kernel": "none", "max_correspondence_distance": 0.5},
         "gicp": {"kernel": "none", "max_correspondence_distance": 1.0},
     },
 }
