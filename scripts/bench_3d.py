@@ -431,7 +431,11 @@ def reference_method(cfg, wl: Workload, threads: int) -> Method | None:
         if v == "point_to_plane" and cfg.kernel != "none":
             from registration.backends import open3d_backend as ob
 
-            sc = cfg.kernel_scale if cfg.kernel_scale is not None else ob._initial_scale(cfg, s_l, t_l, Tc, dmax)
+            sc = cfg.kernel_scale
+            if sc is None:  # as the backend: MAD once at the initial pose, capped at finest voxel / 5
+                sc = ob._initial_scale(cfg, s_l, t_l, Tc, dmax)
+                if level.voxel_size is not None:
+                    sc = min(sc, level.voxel_size / 5.0)
             est_kernel = tb.robust_kernel(cfg.kernel, sc)
 
         def run() -> Sample:
