@@ -326,6 +326,9 @@ class ICP:
             # gets the prepared full clouds; the diagnostics below still use our finest level
             outcome = self.backend.run_pyramid(self, levels, src.cloud, tgt.cloud, T, cache=cache)
             src_l, tgt_l = self._level_clouds(src.cloud, tgt.cloud, levels[-1], cache)
+            if self.inspector is not None:  # the inspector sees the finest level (no per-iteration states)
+                self.inspector.on_level(len(levels) - 1, src_l, tgt_l, source_centroid=src.centroid,
+                                        target_centroid=tgt.centroid)
             T = outcome.T
             history.extend(outcome.records)
             n_iter = outcome.iterations
