@@ -90,7 +90,11 @@ libgomp threads (our kd-tree queries included) starting inside that window ran u
 removes that interference *between* methods; inside one method it stays (our preparation calls
 Open3D for voxels and normals right before our loop's small_gicp kd-tree queries) because a user
 pays it too. On a machine loaded by other processes, 2-thread OpenMP timings scatter widely; the
-target tables also give best-run ratios (fastest run over fastest run).
+target tables also give best-run ratios (fastest run over fastest run). On this VM the pause has a
+cost of its own that varies from run to run: the first 2-thread kd-tree query of the 6k-point lidar
+level after 0.1-1 s idle took 0.7-6 ms (0.6-0.7 ms back to back), and a short busy "wake-up" before
+each run did not remove it reliably, so ratios of methods of a few milliseconds are the least
+trustworthy figures here.
 
 Targets (measured in this run, one row per workload, PASS / MISS with the figure)
 --------------------------------------------------------------------------------
