@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 import open3d as o3d
 import pytest
+import test_backends
 from test_3d import perturbations
-from test_backends import LIDAR, TIGHT, assert_complete, perturbation, pose_errors, room_corner
+from test_backends import TIGHT, assert_complete, pose_errors, room_corner
 
 import registration as reg
 from registration import lie
@@ -18,36 +19,14 @@ from registration.icp.loop import ICP
 from registration.icp.multiscale import Level
 from registration.types import Cloud, RegistrationError
 
+# the same fixtures as the other backends' tests (pytest finds fixtures among a module's globals)
+corner, plane, lidar = test_backends.corner, test_backends.plane, test_backends.lidar
+
 PYRAMID = [1.0, 0.5, 0.25]
 # a fixed Huber scale near our loop's final MAD scale on this pair (0.062 m), see test_once_estimated_scale
 FIXED = {"variant": "point_to_plane", "kernel": "huber", "kernel_scale": 0.05}
 
 
-@pytest.fixture(scope="module")
-def corner():
-    """(source, target, T_target_source): the same random samples, 1 mm noise on each side."""
-    P = room_corner()
-    T = perturbation()
-    rng = np.random.default_rng(1)
-    tgt = P + rng.normal(0.0, 1e-3, P.shape)
-    src = lie.transform_points(lie.inverse(T), P) + rng.normal(0.0, 1e-3, P.shape)
-    return src, tgt, T
-
-
-@pytest.fixture(scope="module")
-def plane():
-    rng = np.random.default_rng(0)
-    P = np.column_stack([rng.uniform(-2.0, 2.0, (4000, 2)), np.zeros(4000)])
-    T = lie.exp(np.array([0.05, -0.03, 0.0, 0.0, 0.0, np.radians(2.0)]))
-    return lie.transform_points(lie.inverse(T), P), P
-
-
-@pytest.fixture(scope="module")
-def lidar():
-    def read(name):
-        return np.asarray(o3d.io.read_point_cloud(str(LIDAR / name)).points)
-
-    return read("source.ply"), read("target.ply"), np.loadtxt(LIDAR / "T_target_source.txt")
 
 
 def _errors_from_guesses(lidar, voxel, **kw):
