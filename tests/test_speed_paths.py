@@ -193,3 +193,18 @@ def test_open3d_gicp_fixed_point_comes_from_the_diagnostics(lidar):
     assert r.stop_reason == "step_size" and r.converged
     loose = reg.align(src, tgt, variant="gicp", backend="open3d", voxel_size=0.25, max_iterations=1)
     assert loose.stop_reason == "backend" and not loose.converged
+
+
+def test_small_gicp_point_to_plane_with_the_users_target_normals():
+    """Target normals supplied by the user stay ours for the diagnostics; small_gicp still gets its own."""
+    from test_backends import perturbation, room_corner
+
+    from registration.preprocess import o3d_normals
+
+    P = room_corner()
+    T = perturbation()
+    tgt = Cloud(P, normals=o3d_normals(P, 15))
+    src = Cloud(lie.transform_points(lie.inverse(T), P))
+    r = reg.align(src, tgt, variant="point_to_plane", backend="small_gicp", max_correspondence_distance=0.5)
+    et, er = pose_errors(r.T_target_source, T)
+    assert r.converged and et < 1e-3 and er < 0.05, (et, er)

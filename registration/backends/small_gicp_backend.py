@@ -110,49 +110,44 @@ def features(icp, cloud: Cloud, want_normals: bool, want_cov: bool, voxelised: b
     cfg = icp.cfg
     if cloud.dim != 3 or cfg.min_linearity > 0.0:
         return icp._features(cloud, want_normals, want_cov, voxelised), None
-    n = _threads(cfg)
-    k = neighbours(cfg, 3, voxelised)
-    pc = small_gicp.PointCloud(cloud.points)  # copies into small_gicp's own (N, 4) storage
-    tree = small_gicp.KdTree(pc, n) if (is_target or want_cov) else None
+    handle = _objects(cloud.points, cfg, neighbours(cfg, 3, voxelised), want_normals, want_cov, is_target)
     changes = {}
-    if want_cov:
-        # one PCA per point fills both; small_gicp's covariance is V diag(1e-3, 1, 1) V^T, i.e.
-        # exactly plane_covariances(normal) (reading ``covs()`` back would cost a Python list of N arrays)
-        small_gicp.estimate_normals_covariances(pc, tree, k, n)
-        normals = pc.normals()[:, :3]
-        if cloud.covariances is None:
+    if want_normals or want_cov:
+        normals = handle["pc"].normals()[:, :3]
+        if want_cov and cloud.covariances is None:
+            # small_gicp's covariance is V diag(1e-3, 1, 1) V^T, i.e. exactly plane_covariances(normal)
+            # (reading ``covs()`` back would cost a Python list of N arrays)
             changes["covariances"] = plane_covariances(normals)
         if want_normals and cloud.normals is None:
             changes["normals"] = np.ascontiguousarray(normals)
-    elif want_normals and cloud.normals is None:
+    return (cloud.with_(**changes) if changes else cloud), handle
+
+
+def _objects(points: np.ndarray, cfg, k: int, want_normals: bool, want_cov: bool, is_target: bool) -> dict:
+    """One cloud's small_gicp objects: ``PointCloud`` with its normals / covariances estimated from
+    ``k`` neighbours (small_gicp cannot take ours), and for the target its ``KdTree`` and, for
+    VGICP, its ``GaussianVoxelMap``."""
+    n = _threads(cfg)
+    pc = small_gicp.PointCloud(points)  # copies into small_gicp's own (N, 4) storage
+    tree = small_gicp.KdTree(pc, n) if (is_target or want_cov) else None
+    if want_cov:
+        small_gicp.estimate_normals_covariances(pc, tree, k, n)  # one PCA per point fills both
+    elif want_normals:
         small_gicp.estimate_normals(pc, tree, k, n)
-        changes["normals"] = np.ascontiguousarray(pc.normals()[:, :3])
     voxelmap = None
-    if is_target and cfg.variant == "gicp" and cfg.vgicp_resolution is not None:
+    if is_target and want_cov and cfg.vgicp_resolution is not None:
         voxelmap = small_gicp.GaussianVoxelMap(cfg.vgicp_resolution)
         voxelmap.insert(pc)
-    handle = {"pc": pc, "tree": tree if is_target else None, "voxelmap": voxelmap}
-    return (cloud.with_(**changes) if changes else cloud), handle
+    return {"pc": pc, "tree": tree if is_target else None, "voxelmap": voxelmap}
 
 
 def _own_handles(cfg, source: Cloud, target: Cloud, level) -> tuple[dict, dict]:
     """small_gicp objects built here, for levels prepared without ``features`` (min_linearity, strides)."""
-    n = _threads(cfg)
     k = neighbours(cfg, 3, level.voxel_size is not None)
     typ = _TYPES[cfg.variant]
-    tgt = small_gicp.PointCloud(target.points)
-    src = small_gicp.PointCloud(source.points)
-    tree = small_gicp.KdTree(tgt, n)
-    if typ == "PLANE_ICP":
-        small_gicp.estimate_normals(tgt, tree, k, n)
-    elif typ == "GICP":
-        small_gicp.estimate_covariances(tgt, tree, k, n)
-        small_gicp.estimate_covariances(src, small_gicp.KdTree(src, n), k, n)
-    voxelmap = None
-    if typ == "GICP" and cfg.vgicp_resolution is not None:
-        voxelmap = small_gicp.GaussianVoxelMap(cfg.vgicp_resolution)
-        voxelmap.insert(tgt)
-    return {"pc": src}, {"pc": tgt, "tree": tree, "voxelmap": voxelmap}
+    gicp = typ == "GICP"
+    return (_objects(source.points, cfg, k, False, gicp, False),
+            _objects(target.points, cfg, k, typ == "PLANE_ICP", gicp, True))
 
 
 def run_level(icp, level_index: int, level, source, target, T: np.ndarray, handles=None) -> LevelOutcome:
