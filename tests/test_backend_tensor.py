@@ -8,7 +8,7 @@ import open3d as o3d
 import pytest
 import test_backends
 from test_3d import perturbations
-from test_backends import TIGHT, assert_complete, pose_errors, room_corner
+from test_backends import TIGHT, assert_complete, assert_in_plane_degenerate, pose_errors, room_corner
 
 import registration as reg
 from registration import lie
@@ -222,13 +222,7 @@ def test_planar_scene_is_flagged_degenerate(plane):
     src, tgt = plane
     r = reg.align(src, tgt, variant="point_to_plane", backend="open3d_tensor")
     assert r.stop_reason == "singular_system" and not r.converged
-    assert np.all(np.isfinite(r.T_target_source))
-    D = r.degenerate_directions
-    assert D.shape == (3, 6), D
-    in_plane = D[:, [0, 1, 5]]
-    assert np.allclose(np.linalg.norm(in_plane, axis=1), 1.0, atol=1e-6)
-    assert np.linalg.matrix_rank(in_plane, tol=1e-3) == 3
-    assert r.is_degenerate and not r.quality.passed
+    assert_in_plane_degenerate(r)
 
 
 # --------------------------------------------------------------------------- unsupported options

@@ -90,6 +90,17 @@ def options(backend: str, variant: str) -> dict:
     return {}
 
 
+def assert_in_plane_degenerate(r) -> None:
+    """A finite pose, and exactly the three in-plane directions (x, y, yaw) flagged degenerate."""
+    assert np.all(np.isfinite(r.T_target_source))
+    D = r.degenerate_directions
+    assert D.shape == (3, 6), D
+    in_plane = D[:, [0, 1, 5]]
+    assert np.allclose(np.linalg.norm(in_plane, axis=1), 1.0, atol=1e-6)
+    assert np.linalg.matrix_rank(in_plane, tol=1e-3) == 3
+    assert r.is_degenerate and not r.quality.passed
+
+
 def assert_complete(r) -> None:
     """The Result's diagnostics are present and finite whoever ran the iterations."""
     assert np.all(np.isfinite(r.T_target_source)) and lie.is_rigid(r.T_target_source)
@@ -234,13 +245,7 @@ def test_planar_scene_is_flagged_degenerate(plane, backend, variant):
     if variant == "gicp":
         kw["degeneracy_threshold"] = 1e-2
     r = reg.align(src, tgt, variant=variant, backend=backend, **kw)
-    assert np.all(np.isfinite(r.T_target_source))
-    D = r.degenerate_directions
-    assert D.shape == (3, 6), D
-    in_plane = D[:, [0, 1, 5]]
-    assert np.allclose(np.linalg.norm(in_plane, axis=1), 1.0, atol=1e-6)
-    assert np.linalg.matrix_rank(in_plane, tol=1e-3) == 3
-    assert r.is_degenerate and not r.quality.passed
+    assert_in_plane_degenerate(r)
 
 
 # --------------------------------------------------------------------------- unsupported options
