@@ -28,7 +28,6 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-BUNDLED = Path(__file__).resolve().parents[1] / "tests" / "data"
 
 
 def _fail(msg: str, code: int = EXIT_USAGE) -> None:
@@ -343,14 +342,18 @@ def plot_cmd(
 
 @app.command()
 def demo(
-    data: Annotated[Path, typer.Option(help="Folder with carmen-2d/aces.clf.bz2 and aces.relations.")] = BUNDLED,
+    data: Annotated[Path | None, typer.Option(help="Folder with carmen-2d/aces.clf.bz2 and aces.relations "
+                                              "(default: the data bundled with the package).")] = None,
 ) -> None:
     """Register the bundled ACES scan pairs (695 relations) and compare with odometry and plain ICP."""
     from rich.console import Console
     from rich.table import Table
 
+    from . import resources
     from .evaluation import evaluate_relations
 
+    if data is None:
+        data = resources.data()
     log, rel = data / "carmen-2d" / "aces.clf.bz2", data / "carmen-2d" / "aces.relations"
     if not log.is_file() or not rel.is_file():
         _fail(f"{data}: bundled ACES data not found")

@@ -6,7 +6,7 @@ Nothing is written; everything is printed.
 
 Workloads
 ---------
-(a) ``aces-180``: real 180-beam SICK scan pairs of the ACES log (``tests/data/carmen-2d``). The
+(a) ``aces-180``: real 180-beam SICK scan pairs of the ACES log (``registration/resources/data/carmen-2d``). The
     relations with ``t2 - t1 <= 5 s``; a fixed, evenly spaced subset of ``--pairs`` of them. As in
     ``registration.evaluation``: the scan at t2 is the source, the scan at t1 the target, the
     initial guess is the odometry ``inv(T_world_laser(t1)) @ T_world_laser(t2)``, and the error is
@@ -81,8 +81,8 @@ from registration.io.scans2d import LaserScan
 from registration.types import Cloud
 
 REPO = Path(__file__).resolve().parents[1]
-ACES_LOG = REPO / "tests/data/carmen-2d/aces.clf.bz2"
-ACES_REL = REPO / "tests/data/carmen-2d/aces.relations"
+ACES_LOG = REPO / "registration/resources/data/carmen-2d/aces.clf.bz2"
+ACES_REL = REPO / "registration/resources/data/carmen-2d/aces.relations"
 VARIANTS = ("point_to_point", "point_to_line")
 OVERHEAD_TARGET = 2.0
 TEXTBOOK_TOL = 1e-8

@@ -11,7 +11,7 @@ them at import), sets ``open3d.utility.set_max_threads(--threads)`` (Open3D igno
 Workloads (x_target = T x_source; errors are those of ``T_ref^-1 T_est``: translation norm in m,
 rotation angle in degrees)
 -----------------------------------------------------------------------------------------------
-* ``lidar-0.25`` / ``lidar-0.5`` / ``lidar-full``: the bundled real pair (``tests/data/lidar-pair``,
+* ``lidar-0.25`` / ``lidar-0.5`` / ``lidar-full``: the bundled real pair (``registration/resources/data/lidar-pair``,
   read with ``registration.io.load_cloud``), reference ``T_target_source.txt``, voxel 0.25 m,
   0.5 m, or no downsampling. The 5,107 / 5,032 (0, 0, 0) "no return" points of source / target
   stay in the clouds we hand to ``ICP.register`` (its preparation drops them, inside our prepare
@@ -134,7 +134,7 @@ from _bench_common import (
 )
 
 REPO = Path(__file__).resolve().parents[1]
-PAIR_DIR = REPO / "tests/data/lidar-pair"
+PAIR_DIR = REPO / "registration/resources/data/lidar-pair"
 VARIANTS = ("point_to_point", "point_to_plane", "gicp")
 PEER_GATE = {"point_to_point": 0.5, "point_to_plane": 1.0, "gicp": 1.0}
 PERTURB = np.array([0.05, -0.03, 0.02, *np.radians([0.5, -0.3, 1.0])])
@@ -340,7 +340,7 @@ def our_configs(wl: Workload, threads: int, vgicp_voxel: float, tensor_min_voxel
     out.append((TRIM_HUBER, "point_to_plane trim 0.9 + huber", cfg("point_to_plane", trim_ratio=0.9, kernel="huber")))
     if wl.voxel is not None:
         for preset in ("point_to_plane", "gicp"):
-            path = REPO / "configs" / f"{preset}.yaml"
+            path = REPO / "registration" / "resources" / "presets" / f"{preset}.yaml"
             if math.isclose(wl.voxel, 0.25):
                 out.append((f"ours/native/preset:{preset}", f"preset {preset}.yaml",
                             resolve_config(config=path, threads=threads)))

@@ -6,12 +6,12 @@ Rerun recording goes to a temporary directory); everything is printed (``--json 
 
 Workloads
 ---------
-(a) ``aces-180``: real ACES scan pairs (``tests/data/carmen-2d``) built as ``registration.evaluation``
+(a) ``aces-180``: real ACES scan pairs (``registration/resources/data/carmen-2d``) built as ``registration.evaluation``
     builds them: relations with ``t2 - t1 <= 5 s``, an evenly spaced subset of ``--pairs`` of them; the
     scan at t2 is the source, the scan at t1 the target, the initial guess the odometry
     ``inv(T_world_laser(t1)) @ T_world_laser(t2)``. Config: ``--variant`` (default point_to_line,
     its recommended defaults).
-(b) ``lidar-pair``: the bundled 3D pair (``tests/data/lidar-pair``, ``registration.io.load_cloud``),
+(b) ``lidar-pair``: the bundled 3D pair (``registration/resources/data/lidar-pair``, ``registration.io.load_cloud``),
     config ``point_to_plane`` (coarse to fine, 1 / 0.5 / 0.25 m voxels), identity initial guess.
 
 Methods
@@ -63,9 +63,9 @@ from registration.io import load_cloud, read_carmen, read_relations, scan_to_clo
 from registration.viz.inspector import IterationState, NullInspector
 
 REPO = Path(__file__).resolve().parents[1]
-ACES_LOG = REPO / "tests/data/carmen-2d/aces.clf.bz2"
-ACES_REL = REPO / "tests/data/carmen-2d/aces.relations"
-LIDAR = REPO / "tests/data/lidar-pair"
+ACES_LOG = REPO / "registration/resources/data/carmen-2d/aces.clf.bz2"
+ACES_REL = REPO / "registration/resources/data/carmen-2d/aces.relations"
+LIDAR = REPO / "registration/resources/data/lidar-pair"
 TARGET_OVERHEAD = 0.02
 
 

@@ -42,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
              f"({'full size' if args.limit is None else f'reduced: limit {args.limit}'}).", "",
              "| study | kind | runs | executed now | wall time (s) | report |", "|---|---|---:|---:|---:|---|"]
     for name in args.only:
-        path = ROOT / "studies" / f"{name}.yaml"
+        path = ROOT / "registration" / "resources" / "studies" / f"{name}.yaml"
         study = load_study(path)
         out = args.output / study.name
         t0 = time.perf_counter()

@@ -18,7 +18,7 @@ from registration.types import Cloud, RegistrationError
 
 BACKENDS = ("native", "open3d", "small_gicp")
 VARIANTS = ("point_to_point", "point_to_plane", "gicp")
-LIDAR = Path(__file__).parent / "data" / "lidar-pair"
+LIDAR = Path(__file__).resolve().parents[1] / "registration" / "resources" / "data" / "lidar-pair"
 TIGHT = {"translation_tolerance": 1e-8, "rotation_tolerance": 1e-8}
 
 

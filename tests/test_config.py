@@ -12,7 +12,7 @@ import registration as reg
 from registration import lie
 from registration.config import VARIANT_DEFAULTS, ICPConfig, resolve_config
 
-CONFIGS = sorted((Path(__file__).parents[1] / "configs").glob("*.yaml"))
+CONFIGS = sorted((Path(__file__).parents[1] / "registration" / "resources" / "presets").glob("*.yaml"))
 
 
 def test_unknown_key_is_rejected_with_its_path(tmp_path):

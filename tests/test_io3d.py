@@ -21,7 +21,7 @@ from registration.io import load_cloud, save_cloud
 from registration.io.formats3d import LZFError, encode_pcd, encode_ply, lzf_decompress, read_pcd, read_ply
 from registration.types import Cloud, RegistrationError
 
-DATA = Path(__file__).parent / "data"
+DATA = Path(__file__).resolve().parents[1] / "registration" / "resources" / "data"
 SETTINGS = settings(deadline=None, derandomize=True, database=None, suppress_health_check=[HealthCheck.too_slow])
 
 

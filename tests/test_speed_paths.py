@@ -23,7 +23,7 @@ from registration.solvers import SOLVERS, Pairs
 from registration.solvers.base import point_jacobian
 from registration.types import Cloud
 
-LIDAR = Path(__file__).parent / "data" / "lidar-pair"
+LIDAR = Path(__file__).resolve().parents[1] / "registration" / "resources" / "data" / "lidar-pair"
 
 
 def pose_errors(T_est, T_true):

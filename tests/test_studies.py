@@ -15,8 +15,8 @@ from registration.studies import TIMING_COLUMNS, StudyError, load_study, run_seq
 from registration.studies.perturb import Level, perturbation, run_seed
 
 ROOT = Path(__file__).resolve().parents[1]
-STUDIES = ROOT / "studies"
-DATA = Path(__file__).parent / "data"
+STUDIES = ROOT / "registration" / "resources" / "studies"
+DATA = Path(__file__).resolve().parents[1] / "registration" / "resources" / "data"
 
 
 def _comparable(df: pd.DataFrame) -> pd.DataFrame:

@@ -296,7 +296,7 @@ def test_study_recording_has_a_pair_per_run(tmp_path):
     from registration.studies.harness import expand_runs
     from registration.studies.record import record_study
 
-    study_yaml = Path(__file__).parents[1] / "studies" / "aces_2d.yaml"
+    study_yaml = Path(__file__).parents[1] / "registration" / "resources" / "studies" / "aces_2d.yaml"
     path = tmp_path / "study.rrd"
     n = record_study(study_yaml, path, limit=1)
     ours = [s for s in expand_runs(load_study(study_yaml), 1) if "baseline" not in s["method"]]

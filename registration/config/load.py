@@ -7,11 +7,9 @@ from pathlib import Path
 import yaml
 from pydantic import ValidationError
 
+from .. import resources
 from ..types import RegistrationError
 from .schema import BACKEND_DEFAULTS, VARIANT_DEFAULTS, ICPConfig
-
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
-
 
 def _format_validation_error(err: ValidationError, where: str) -> str:
     parts = []
@@ -29,8 +27,8 @@ def _format_validation_error(err: ValidationError, where: str) -> str:
 
 def _read_yaml(path: str | Path) -> dict:
     p = Path(path)
-    if not p.exists() and not p.suffix and (CONFIG_DIR / f"{p.name}.yaml").exists():
-        p = CONFIG_DIR / f"{p.name}.yaml"  # a preset named without folder and extension
+    if not p.exists() and not p.suffix and len(p.parts) == 1:
+        p = resources.preset(p.name) or p  # a bundled preset, named without folder and extension
     if not p.is_file():
         raise RegistrationError(f"{path}: config file not found")
     try:

@@ -12,7 +12,7 @@ Kinds of pair datasets
 ``bunny_conf``
     The Stanford scans: ``conf`` (``bun.conf``), ``source`` and ``target`` (``bunXXX.ply[.xz]``).
     A ``bmesh NAME tx ty tz qx qy qz qw`` line gives ``x_bun000 = R(q)^T x_scan + t`` (the conjugate
-    quaternion: tests/data/README), so ``T_target_source = P_target^-1 @ P_source`` with
+    quaternion: registration/resources/data/README), so ``T_target_source = P_target^-1 @ P_source`` with
     ``P = [[R(q)^T, t], [0, 1]]``.
 ``relations``
     A CARMEN log (``log``) and a relations file (``relations``, Kümmerle et al. 2009): one pair per

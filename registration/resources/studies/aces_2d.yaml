@@ -21,8 +21,8 @@ success: {t_ok: 0.1, r_ok: 1.0}
 datasets:
   - name: aces
     kind: relations
-    log: ../tests/data/carmen-2d/aces.clf.bz2
-    relations: ../tests/data/carmen-2d/aces.relations
+    log: ../data/carmen-2d/aces.clf.bz2
+    relations: ../data/carmen-2d/aces.relations
     max_dt: 5.0
     max_range: 50.0
     every: 2

@@ -20,8 +20,8 @@ rpe_delta: 5.0
 datasets:
   - name: aces
     kind: carmen
-    log: ../tests/data/carmen-2d/aces.clf.bz2
-    relations: ../tests/data/carmen-2d/aces.relations
+    log: ../data/carmen-2d/aces.clf.bz2
+    relations: ../data/carmen-2d/aces.relations
     start: 126
     frames: 1500
     max_range: 50.0

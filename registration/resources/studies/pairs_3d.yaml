@@ -32,28 +32,28 @@ x-bunny: &bunny
 datasets:
   - name: lidar-pair
     kind: pair
-    source: ../tests/data/lidar-pair/source.ply
-    target: ../tests/data/lidar-pair/target.ply
-    truth: ../tests/data/lidar-pair/T_target_source.txt
+    source: ../data/lidar-pair/source.ply
+    target: ../data/lidar-pair/target.ply
+    truth: ../data/lidar-pair/T_target_source.txt
     voxel_size: 0.25
     diagnostics: {variant: point_to_plane, max_correspondence_distance: 1.0, kernel: none}
   - name: bunny-pcl
     kind: pair
-    source: ../tests/data/bunny-pcl/bun0.pcd
-    target: ../tests/data/bunny-pcl/bun4.pcd
+    source: ../data/bunny-pcl/bun0.pcd
+    target: ../data/bunny-pcl/bun4.pcd
     truth: [[0.825336, 0, -0.564642, 0.037267], [0, 1, 0, 0], [0.564642, 0, 0.825336, 0.038325], [0, 0, 0, 1]]
     <<: *bunny
   - name: bunny-045-000
     kind: bunny_conf
-    conf: ../tests/data/bunny-scans/bun.conf
-    source: ../tests/data/bunny-scans/bun045.ply.xz
-    target: ../tests/data/bunny-scans/bun000.ply.xz
+    conf: ../data/bunny-scans/bun.conf
+    source: ../data/bunny-scans/bun045.ply.xz
+    target: ../data/bunny-scans/bun000.ply.xz
     <<: *bunny
   - name: bunny-090-045
     kind: bunny_conf
-    conf: ../tests/data/bunny-scans/bun.conf
-    source: ../tests/data/bunny-scans/bun090.ply.xz
-    target: ../tests/data/bunny-scans/bun045.ply.xz
+    conf: ../data/bunny-scans/bun.conf
+    source: ../data/bunny-scans/bun090.ply.xz
+    target: ../data/bunny-scans/bun045.ply.xz
     <<: *bunny
 
 # object-scale replacements of the street-scale presets (lengths scaled with the scene)
