@@ -18,7 +18,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from registration.io import load_cloud, save_cloud
-from registration.io.formats3d import LZFError, encode_pcd, encode_ply, lzf_decompress, read_pcd, read_ply
+from registration.io.formats._lzf import LZFError, lzf_decompress
+from registration.io.formats.pcd import encode_pcd, read_pcd
+from registration.io.formats.ply import encode_ply, read_ply
 from registration.types import Cloud, RegistrationError
 
 DATA = Path(__file__).resolve().parents[1] / "registration" / "resources" / "data"
@@ -597,7 +599,7 @@ LAS_FUZZ = _las_sources()
 )
 def test_corrupt_las_headers_and_truncation_fail_cleanly_and_fast(name, edits, cut):
     """laspy trusts header counts (a bad VLR count loops for minutes): the header is checked first."""
-    from registration.io.formats3d import read_las
+    from registration.io.formats.las import read_las
 
     b = bytearray(LAS_FUZZ[name])
     for where, value in edits:  # the public header block and the VLRs (LASzip's among them)

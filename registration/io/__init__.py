@@ -1,9 +1,15 @@
-"""Readers and writers: CARMEN 2D laser logs, Kümmerle-style relations, point files and 3D clouds."""
+"""Readers and writers: CARMEN 2D laser logs, Kümmerle-style relations, point files and 3D clouds.
 
-from .clouds import load_cloud, save_cloud, write_atomic
+Cloud formats are one module each in :mod:`registration.io.formats`, registered in its ``FORMATS``
+registry; ``load_cloud`` / ``save_cloud`` dispatch through it and ``cloud_suffixes()`` lists what a
+folder of frames may hold.
+"""
+
+from .clouds import cloud_suffixes, load_cloud, save_cloud, write_atomic
 from .scans2d import LaserScan, Relation, read_carmen, read_relations, scan_to_cloud
 
 __all__ = [
+    "cloud_suffixes",
     "load_cloud",
     "save_cloud",
     "write_atomic",

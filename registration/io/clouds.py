@@ -1,53 +1,139 @@
-"""Reading and writing clouds: 2D scans from CARMEN logs, plain point files, 3D point-cloud formats.
+"""Reading and writing clouds through the format registry (:mod:`registration.io.formats`).
 
-``load_cloud(path)`` accepts:
+``load_cloud(path)`` reads any registered format: point files (PCD, PLY, KITTI ``.bin``, LAS/LAZ,
+``.npy``, text tables), optionally wrapped whole in ``.xz`` / ``.gz`` / ``.bz2`` (``bun000.ply.xz``),
+and single scans of multi-scan files picked with a ``#`` selector (``log.clf.bz2#12``,
+``scans.csv#0``). ``save_cloud(path, cloud)`` writes the formats that have a writer. The list, with
+one line per format, is ``registration.io.formats.FORMATS.describe()``; ``cloud_suffixes()`` gives
+the suffixes a folder of frames may hold.
 
-* ``log.clf`` / ``log.clf.bz2`` with ``#N`` appended: scan number N (0-based) of the log;
-  ``#tT`` picks the scan whose timestamp is nearest to T seconds;
-* ``.npy``: an ``(N, 2)`` or ``(N, 3)`` float array;
-* ``.txt`` / ``.xyz`` / ``.csv``: 2 or 3 numeric columns (commas or whitespace; a header line is
-  skipped; extra columns are ignored beyond the first 3 for ``.xyz``);
-* ``.pcd`` (PCL; ascii, binary, binary_compressed), ``.ply`` (ascii, binary either endian),
-  ``.bin`` (KITTI float32 x y z intensity), ``.las`` / ``.laz`` (laspy): see ``formats3d``;
-* any of these except logs wrapped in ``.xz``, ``.gz`` or ``.bz2`` (``bun000.ply.xz``).
-
-Anything else, or a file that cannot be read whole, raises ``RegistrationError`` naming the file.
-
-``save_cloud(path, cloud)`` writes ``.pcd``, ``.ply``, ``.bin``, ``.npy``, ``.xyz`` / ``.txt`` /
-``.csv`` (optionally wrapped in ``.xz`` / ``.gz`` / ``.bz2``) through ``write_atomic``.
+How a file is matched to a format is described in :mod:`registration.io.formats`. Anything that is
+not a registered format, or a file that cannot be read whole, raises ``RegistrationError`` with a
+one-line message that names the file.
 """
 
 from __future__ import annotations
 
-import io
 import os
 import tempfile
-from pathlib import Path
+from collections.abc import Iterable
+from pathlib import Path, PurePath
 
-import numpy as np
-
+from ..registry import Registry
 from ..types import Cloud, RegistrationError
-from . import formats3d
-from .ranges_csv import is_ranges_csv, read_ranges_csv
-from .scans2d import read_carmen, scan_to_cloud
+from .compression import WRAPPERS, split_suffixes, unwrap, wrap
+from .formats import FORMATS, CloudFormat, WriteOptions
 
-_TEXT = (".txt", ".xyz", ".csv")
-_READERS_3D = {
-    ".pcd": formats3d.read_pcd,
-    ".ply": formats3d.read_ply,
-    ".bin": formats3d.read_kitti_bin,
-    ".las": formats3d.read_las,
-    ".laz": formats3d.read_las,
-}
-_SUPPORTED = ".npy, .txt, .xyz, .csv, .pcd, .ply, .bin, .las, .laz (optionally .xz/.gz/.bz2), .clf[.bz2]#N"
+__all__ = ["cloud_suffixes", "find_format", "load_cloud", "save_cloud", "supported_suffixes", "write_atomic"]
+
+def _stray_selector() -> str:
+    """Which formats take a ``#`` selector, from the registry."""
+    takers = [f"{'/'.join(f.suffixes)} ({f.name})" for f in FORMATS.entries() if f.selector]
+    return "'#' selectors only apply to " + " and ".join(takers) + " files"
 
 
-def _suffixes(p: Path) -> tuple[str, str | None]:
-    """(format suffix, compression suffix or None): ``a.ply.xz`` -> (".ply", ".xz")."""
-    suffix = p.suffix.lower()
-    if suffix in formats3d.WRAPPERS:
-        return Path(p.stem).suffix.lower(), suffix
-    return suffix, None
+# ----------------------------------------------------------------------------------------------
+# the registry, read
+
+
+def _claim(fmt: CloudFormat, name: str) -> tuple[str, str | None] | None:
+    """``(format suffix, compression suffix or None)`` when ``fmt``'s suffixes claim the lower-case
+    file ``name``; None otherwise. A suffix needs a non-empty stem before it (``.ply`` alone has none)."""
+    for s in fmt.suffixes:
+        if len(name) > len(s) and name.endswith(s):
+            return s, None
+    if fmt.wrappable:
+        for w in WRAPPERS:
+            if name.endswith(w):
+                inner = name[: -len(w)]
+                for s in fmt.suffixes:
+                    if len(inner) > len(s) and inner.endswith(s):
+                        return s, w
+    return None
+
+
+def find_format(path: str | os.PathLike, registry: Registry[CloudFormat] | None = None
+                ) -> tuple[CloudFormat | None, str | None]:
+    """The format that reads ``path``, and the compression suffix it is wrapped in.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file (without any ``#`` selector). Only its name is looked at, except by the content
+        sniffers of formats that share a suffix (the ranges CSV), which open it.
+    registry : Registry, optional
+        The formats to choose from (default :data:`~registration.io.formats.FORMATS`).
+
+    Returns
+    -------
+    (CloudFormat or None, str or None)
+        The first format by ``order`` whose suffixes claim the name, a sniffing format ahead of the
+        others when its sniffer recognises the file; ``(None, None)`` when none does.
+    """
+    registry = FORMATS if registry is None else registry
+    name = PurePath(path).name.lower()
+    fallback: tuple[CloudFormat | None, str | None] = (None, None)
+    for fmt in registry.entries():
+        hit = _claim(fmt, name)
+        if hit is None:
+            continue
+        if fmt.sniff is None:
+            if fallback[0] is None:
+                fallback = (fmt, hit[1])
+        elif fmt.sniff(Path(path)):
+            return fmt, hit[1]
+    return fallback
+
+
+def _unique(items: Iterable[str]) -> list[str]:
+    return list(dict.fromkeys(items))
+
+
+def supported_suffixes(registry: Registry[CloudFormat] | None = None) -> str:
+    """The "supported: ..." list of ``load_cloud``'s unsupported-type message, built from the registry.
+
+    The suffixes of the formats that may be wrapped come first, then the others' with their
+    selector syntax (``.clf, .clf.bz2, .clf.gz with #N ...``); a suffix is listed once.
+    """
+    entries = (FORMATS if registry is None else registry).entries()
+    wrappable = _unique(s for f in entries if f.wrappable for s in f.suffixes)
+    parts = [", ".join(wrappable) + f" (optionally {'/'.join(WRAPPERS)})"] if wrappable else []
+    listed = set(wrappable)
+    for f in entries:
+        new = [] if f.wrappable else [s for s in f.suffixes if s not in listed]
+        listed.update(new)
+        if new:
+            parts.append(", ".join(new) + (f" with {f.selector}" if f.selector else ""))
+    return ", ".join(parts)
+
+
+def cloud_suffixes(wrapped: bool = True, registry: Registry[CloudFormat] | None = None) -> tuple[str, ...]:
+    """The file-name endings ``load_cloud`` reads as plain cloud files: what a folder of frames may hold.
+
+    Parameters
+    ----------
+    wrapped : bool
+        Also list the compressed variants (``.ply.xz``, ``.ply.gz``, ``.ply.bz2``, ...) of the
+        formats that may be wrapped, after the plain suffixes.
+    registry : Registry, optional
+        Default :data:`~registration.io.formats.FORMATS`.
+
+    Returns
+    -------
+    tuple of str
+        Lower-case, with the dot, by format ``order``: the suffixes of every format that reads a
+        whole file as one cloud (no ``#`` selector; so not CARMEN logs). Match a file with
+        ``path.name.lower().endswith(cloud_suffixes())``.
+    """
+    entries = [f for f in (FORMATS if registry is None else registry).entries() if f.selector is None]
+    plain = _unique(s for f in entries for s in f.suffixes)
+    if not wrapped:
+        return tuple(plain)
+    return tuple(plain + _unique(s + w for f in entries if f.wrappable for s in f.suffixes for w in WRAPPERS))
+
+
+# ----------------------------------------------------------------------------------------------
+# load_cloud
 
 
 def _split_selector(spec: str) -> tuple[str, str | None]:
@@ -57,8 +143,37 @@ def _split_selector(spec: str) -> tuple[str, str | None]:
     return spec, None
 
 
-def _is_log(path: str) -> bool:
-    return path.endswith(".clf") or path.endswith(".clf.bz2") or path.endswith(".clf.gz")
+def _check_is_file(p: Path, path: str) -> None:
+    if not p.exists():
+        raise RegistrationError(f"{path}: no such file")
+    if p.is_dir():
+        raise RegistrationError(f"{path}: is a directory, not a file")
+
+
+def _unsupported(p: Path, path: str) -> RegistrationError:
+    suffix, wrapper = split_suffixes(p)
+    shown = suffix + (wrapper or "") if suffix else (wrapper or "(no extension)")
+    return RegistrationError(f"{path}: unsupported file type {shown!r}; supported: {supported_suffixes()}")
+
+
+def _file_bytes(p: Path, path: str, wrapper: str | None) -> bytes:
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise RegistrationError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    return data if wrapper is None else unwrap(data, wrapper, path)
+
+
+def _guarded(path: str, reader, *args) -> Cloud:
+    """Run a reader; any exception but a RegistrationError (a reader bug) still reaches the user as one line."""
+    try:
+        return reader(*args)
+    except RegistrationError:
+        raise
+    except Exception as exc:  # noqa: BLE001 -- a reader bug must still reach the user as one line
+        raise RegistrationError(
+            f"{path}: unexpected reader failure ({type(exc).__name__}: {' '.join(str(exc).split())})"
+        ) from exc
 
 
 def load_cloud(spec: str | os.PathLike, max_range: float = 50.0) -> Cloud:
@@ -67,16 +182,18 @@ def load_cloud(spec: str | os.PathLike, max_range: float = 50.0) -> Cloud:
     Parameters
     ----------
     spec : str or path-like
-        A file (see the module docstring for the accepted formats), or ``log.clf[.bz2]#N`` /
-        ``#tT`` for one scan of a CARMEN log.
+        A file of a registered format (see the module docstring), or ``file#SELECTOR`` for one
+        scan of a multi-scan file: ``log.clf[.bz2|.gz]#N`` / ``#tT`` (scan N, 0-based, or the scan
+        nearest to T s), ``scans.csv#ROW``.
     max_range : float
-        For log scans: ranges at or beyond this (m) are no-returns and dropped.
+        For CARMEN log scans: ranges at or beyond this (m) are no-returns and dropped.
 
     Returns
     -------
     Cloud
-        The points (float64) and, for PCD/PLY files that have them, the normals. Nothing is
-        dropped: NaN points of organised PCDs and (0, 0, 0) returns stay for preprocessing.
+        The points (float64, the file's frame and units) and, for PCD/PLY files that have them,
+        the normals. Nothing is dropped: NaN points of organised PCDs and (0, 0, 0) returns stay
+        for preprocessing.
 
     Raises
     ------
@@ -86,98 +203,21 @@ def load_cloud(spec: str | os.PathLike, max_range: float = 50.0) -> Cloud:
     """
     path, sel = _split_selector(str(spec))
     p = Path(path)
-    if not p.exists():
-        raise RegistrationError(f"{path}: no such file")
-    if p.is_dir():
-        raise RegistrationError(f"{path}: is a directory, not a file")
-    if _is_log(path):
-        scans = read_carmen(p)
-        if sel is None:
-            raise RegistrationError(f"{path}: a log holds {len(scans)} scans; pick one as {path}#INDEX")
-        try:
-            if sel.startswith("t"):
-                ts = float(sel[1:])
-                i = int(np.argmin([abs(s.timestamp - ts) for s in scans]))
-            else:
-                i = int(sel)
-        except ValueError:
-            raise RegistrationError(f"{spec}: bad scan selector {sel!r} (use #INDEX or #tTIMESTAMP)") from None
-        if not -len(scans) <= i < len(scans):
-            raise RegistrationError(f"{spec}: scan {i} out of range (the log has {len(scans)})")
-        return scan_to_cloud(scans[i], max_range=max_range)
-    if p.suffix.lower() == ".csv" and is_ranges_csv(p):
-        try:
-            row = None if sel is None else int(sel)
-        except ValueError:
-            raise RegistrationError(f"{spec}: bad scan selector {sel!r} (use #ROW)") from None
-        return read_ranges_csv(p, row)
+    _check_is_file(p, path)
+    fmt, wrapper = find_format(p)
+    if fmt is not None and fmt.read_path is not None:
+        return _guarded(path, fmt.read_path, path, sel, max_range)
     if sel is not None:
-        raise RegistrationError(f"{spec}: '#' selectors only apply to .clf logs and ranges .csv files")
+        raise RegistrationError(f"{spec}: {_stray_selector()}")
     if p.stat().st_size == 0:
         raise RegistrationError(f"{path}: empty file")
-    suffix, wrapper = _suffixes(p)
-    if suffix not in _READERS_3D and suffix not in _TEXT and suffix != ".npy":
-        shown = suffix + (wrapper or "") if suffix else (wrapper or "(no extension)")
-        raise RegistrationError(f"{path}: unsupported file type {shown!r}; supported: {_SUPPORTED}")
-    try:
-        data = p.read_bytes()
-    except OSError as exc:
-        raise RegistrationError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    if wrapper is not None:
-        data = formats3d.unwrap(data, wrapper, path)
-    if suffix in _READERS_3D:
-        try:
-            return _READERS_3D[suffix](data, path)
-        except RegistrationError:
-            raise
-        except Exception as exc:  # noqa: BLE001 -- a reader bug must still reach the user as one line
-            raise RegistrationError(
-                f"{path}: unexpected reader failure ({type(exc).__name__}: {' '.join(str(exc).split())})"
-            ) from exc
-    if suffix == ".npy":
-        try:
-            arr = np.load(io.BytesIO(data), allow_pickle=False)
-        except (ValueError, OSError, EOFError) as exc:
-            raise RegistrationError(f"{path}: not a readable .npy file ({exc})") from None
-    else:
-        try:
-            text = data.decode("utf-8")
-        except UnicodeDecodeError:
-            raise RegistrationError(f"{path}: not a text file") from None
-        arr = _read_text(path, text)
-    arr = np.asarray(arr)
-    if arr.ndim != 2 or arr.shape[1] < 2:
-        raise RegistrationError(f"{path}: expected 2 or 3 columns of coordinates, got shape {arr.shape}")
-    if arr.shape[1] > 3:
-        arr = arr[:, :3]
-    if not np.issubdtype(arr.dtype, np.number):
-        raise RegistrationError(f"{path}: coordinates are not numeric")
-    return Cloud(arr.astype(float))
+    if fmt is None:
+        raise _unsupported(p, path)
+    return _guarded(path, fmt.read_bytes, _file_bytes(p, path, wrapper), path)
 
 
-def _read_text(p: str, text: str) -> np.ndarray:
-    lines = text.splitlines()
-    rows = []
-    ncol = None
-    for lineno, line in enumerate(lines, 1):
-        s = line.strip()
-        if not s or s.startswith("#") or s.startswith("//"):
-            continue
-        parts = s.replace(",", " ").replace(";", " ").split()
-        try:
-            vals = [float(x) for x in parts]
-        except ValueError:
-            if not rows and lineno <= 1:
-                continue  # a header line
-            raise RegistrationError(f"{p}:{lineno}: non-numeric value in {s[:40]!r}") from None
-        if ncol is None:
-            ncol = len(vals)
-        if len(vals) != ncol:
-            raise RegistrationError(f"{p}:{lineno}: {len(vals)} columns, expected {ncol}")
-        rows.append(vals)
-    if not rows:
-        raise RegistrationError(f"{p}: no numeric rows")
-    return np.array(rows, dtype=float)
+# ----------------------------------------------------------------------------------------------
+# save_cloud
 
 
 def write_atomic(path: str | os.PathLike, data: bytes | str) -> None:
@@ -200,18 +240,32 @@ def write_atomic(path: str | os.PathLike, data: bytes | str) -> None:
         raise
 
 
+def _writer_for(p: Path) -> tuple[CloudFormat, str, str | None]:
+    """``(format, format suffix, compression suffix)`` of the first format with a writer that claims ``p``."""
+    name = p.name.lower()
+    writers = [f for f in FORMATS.entries() if f.write is not None]
+    for fmt in writers:
+        hit = _claim(fmt, name)
+        if hit is not None:
+            return fmt, hit[0], hit[1]
+    suffix = split_suffixes(p)[0]
+    listed = _unique(s for f in writers for s in f.suffixes)
+    choices = " or ".join([", ".join(listed[:-1]), listed[-1]] if len(listed) > 1 else listed)
+    raise RegistrationError(f"cannot write {suffix or '(no extension)'!r}; use {choices}")
+
+
 def save_cloud(path: str | os.PathLike, cloud: Cloud, *, ascii: bool = False, float32: bool = False) -> None:
     """Write ``cloud`` to ``path`` in the format its suffix names, whole or not at all.
 
     Parameters
     ----------
     path : str or path-like
-        Target file. ``.pcd`` (PCD v0.7, ``DATA binary``, or ``DATA ascii`` with ``ascii=True``),
-        ``.ply`` (binary little endian), ``.bin`` (KITTI float32 ``x y z intensity``, intensity
-        0), ``.npy`` (the ``(N, d)`` float64 points), ``.xyz`` / ``.txt`` (space-separated) or
-        ``.csv`` (comma-separated), 17 significant digits. Any of them may be wrapped as
-        ``.xz`` / ``.gz`` / ``.bz2``. ``.pcd``, ``.ply`` and ``.bin`` need a 3D cloud; PCD and PLY
-        store normals when the cloud has them.
+        Target file, of a registered format with a writer: ``.pcd`` (PCD v0.7, ``DATA binary``, or
+        ``DATA ascii`` with ``ascii=True``), ``.ply`` (binary little endian), ``.bin`` (KITTI
+        float32 ``x y z intensity``, intensity 0), ``.npy`` (the ``(N, d)`` float64 points),
+        ``.xyz`` / ``.txt`` (space-separated) or ``.csv`` (comma-separated), 17 significant digits.
+        Any of them may be wrapped as ``.xz`` / ``.gz`` / ``.bz2``. ``.pcd``, ``.ply`` and
+        ``.bin`` need a 3D cloud; PCD and PLY store normals when the cloud has them.
     cloud : Cloud
         The cloud to write.
     ascii : bool
@@ -226,36 +280,14 @@ def save_cloud(path: str | os.PathLike, cloud: Cloud, *, ascii: bool = False, fl
         For an unsupported suffix, a 2D cloud in a 3D-only format, or a file that cannot be written.
     """
     p = Path(path)
-    suffix, wrapper = _suffixes(p)
     try:
-        data = _encode(suffix, cloud, ascii=ascii, float32=float32)
+        fmt, suffix, wrapper = _writer_for(p)
+        data = fmt.write(cloud, WriteOptions(suffix, ascii=ascii, float32=float32))
     except RegistrationError as exc:
         raise RegistrationError(f"{path}: {exc}") from None
     if wrapper is not None:
-        data = formats3d.wrap(data, wrapper)
+        data = wrap(data, wrapper)
     try:
         write_atomic(p, data)
     except OSError as exc:
         raise RegistrationError(f"{path}: cannot write ({exc.strerror or exc})") from None
-
-
-def _encode(suffix: str, cloud: Cloud, *, ascii: bool, float32: bool) -> bytes:
-    if suffix == ".pcd":
-        data = formats3d.encode_pcd(cloud, ascii=ascii, float32=float32)
-    elif suffix == ".ply":
-        data = formats3d.encode_ply(cloud, float32=float32)
-    elif suffix == ".bin":
-        data = formats3d.encode_kitti_bin(cloud)
-    elif suffix == ".npy":
-        buf = io.BytesIO()
-        np.save(buf, np.asarray(cloud.points, dtype=np.float64), allow_pickle=False)
-        data = buf.getvalue()
-    elif suffix in _TEXT:
-        buf = io.StringIO()
-        np.savetxt(buf, cloud.points, fmt="%.17g", delimiter="," if suffix == ".csv" else " ")
-        data = buf.getvalue().encode("ascii")
-    else:
-        raise RegistrationError(
-            f"cannot write {suffix or '(no extension)'!r}; use .pcd, .ply, .bin, .npy, .xyz, .txt or .csv"
-        )
-    return data

@@ -1,4 +1,4 @@
-"""CARMEN laser logs (``.clf``, ``.clf.bz2``) and relation files (``.relations``).
+"""CARMEN laser logs (``.clf``, ``.clf.bz2``, ``.clf.gz``) and relation files (``.relations``).
 
 CARMEN ``FLASER`` line (Montemerlo et al., CARMEN robot navigation toolkit)::
 
@@ -71,9 +71,10 @@ class Relation:
 
 
 def _open_text(path: Path):
-    if path.suffix == ".bz2":
+    suffix = path.suffix.lower()
+    if suffix == ".bz2":
         return bz2.open(path, "rt", errors="replace")
-    if path.suffix == ".gz":
+    if suffix == ".gz":
         return gzip.open(path, "rt", errors="replace")
     return open(path, errors="replace")
 

@@ -8,7 +8,11 @@ Format (one scan per row; the first line says how to turn ranges into points)::
 
 ``angle_min_deg`` and ``angle_increment_deg`` are required (``angle_min``/``angle_increment`` in
 radians are accepted too); ``max_range`` (default inf) and ``min_range`` (default 0.01) mark
-no-returns, as do empty, NaN and non-positive entries. ``load_cloud("scans.csv#N")`` picks row N.
+no-returns, as do empty, NaN and non-positive entries. Beam ``k`` has bearing
+``angle_min + k * angle_increment`` in the sensor frame (x forward, y left), the convention of ROS
+``sensor_msgs/LaserScan``. ``load_cloud("scans.csv#N")`` picks row N; a file of one row needs no
+selector. The file shares ``.csv`` with plain point tables (:mod:`.text`): the ``# ranges`` first
+line tells them apart.
 """
 
 from __future__ import annotations
@@ -18,13 +22,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ..types import Cloud, RegistrationError
+from ...types import Cloud, RegistrationError
+from . import FORMATS, CloudFormat
+
+__all__ = ["MAGIC", "is_ranges_csv", "read_ranges_csv"]
 
 MAGIC = "# ranges"
 
 
 def is_ranges_csv(path: Path) -> bool:
-    """True when the file's first line starts with ``# ranges``."""
+    """True when the file's first line starts with ``# ranges`` (False when it cannot be read)."""
     try:
         with open(path, errors="replace") as fh:
             return fh.readline().lstrip().lower().startswith(MAGIC)
@@ -57,7 +64,27 @@ def _header(line: str, path: Path) -> dict:
 
 
 def read_ranges_csv(path: str | Path, row: int | None = None) -> Cloud:
-    """Read scan ``row`` (0-based; required when the file holds several) as an ordered 2D ``Cloud``."""
+    """Read one scan of a ranges CSV as an ordered 2D cloud.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file.
+    row : int, optional
+        The scan's row (0-based, after the header; negative counts from the end). Required when
+        the file holds several.
+
+    Returns
+    -------
+    Cloud
+        The scan's returns in the sensor frame (the ranges' units), ``ordered`` with their beam
+        numbers.
+
+    Raises
+    ------
+    RegistrationError
+        For a bad header, no rows, a missing or out-of-range row, or a non-numeric range.
+    """
     p = Path(path)
     lines = [ln for ln in p.read_text(errors="replace").splitlines() if ln.strip()]
     spec = _header(lines[0], p)
@@ -83,3 +110,24 @@ def read_ranges_csv(path: str | Path, row: int | None = None) -> Cloud:
     pts = np.column_stack([r[beams] * np.cos(ang), r[beams] * np.sin(ang)])
     return Cloud(pts, ordered=True, beam_index=beams, angle_min=spec["angle_min"],
                  angle_increment=spec["angle_increment"])
+
+
+def _read(path: str, selector: str | None, max_range: float = 50.0) -> Cloud:
+    """``load_cloud``'s entry: ``selector`` is the row; ``max_range`` is the file's own, not this one."""
+    try:
+        row = None if selector is None else int(selector)
+    except ValueError:
+        raise RegistrationError(f"{path}#{selector}: bad scan selector {selector!r} (use #ROW)") from None
+    return read_ranges_csv(Path(path), row)
+
+
+FORMATS.register(CloudFormat(
+    name="ranges_csv",
+    description="2D laser scans as CSV rows of ranges, beam geometry in a '# ranges' first line",
+    order=70,
+    suffixes=(".csv",),
+    read_path=_read,
+    selector="#ROW (scan ROW, 0-based; needed when the file holds several)",
+    sniff=is_ranges_csv,
+    wrappable=False,
+))
