@@ -1,25 +1,31 @@
 """registration: rigid scan registration (ICP and its variants) for 2D laser scans and 3D clouds.
 
-The public face: ``align`` (one call), ``ICP`` (a configured, reusable registration),
-``Result`` and ``Cloud`` (the data types), ``ICPConfig`` (every option).
+The public face: ``align`` (one call), ``diagnose`` (our quality report of any pose), ``ICP`` (a
+configured, reusable registration), ``Result`` / ``Diagnostics`` and ``Cloud`` (the data types),
+``ICPConfig`` (every option), and ``registration.io`` (reading and writing clouds and logs).
 """
 
-from .api import align
+from . import io
+from .api import align, diagnose
 from .config import ICPConfig, load_config, resolve_config
-from .icp import ICP
-from .types import Cloud, IterationRecord, QualityVerdict, RegistrationError, Result
+from .icp.loop import ICP
+from .types import Cloud, Diagnostics, IterationRecord, QualityVerdict, RegistrationError, Result, StopReason
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Cloud",
+    "Diagnostics",
     "ICP",
     "ICPConfig",
     "IterationRecord",
     "QualityVerdict",
     "RegistrationError",
     "Result",
+    "StopReason",
     "align",
+    "diagnose",
+    "io",
     "load_config",
     "resolve_config",
     "__version__",

@@ -1,15 +1,17 @@
-"""The one-call API: ``align(source, target, variant=..., init=..., config=..., **overrides)``."""
+"""The one-call API: ``align(source, target, ...)`` registers, ``diagnose(source, target, T, ...)`` judges a pose."""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from .config import ICPConfig, resolve_config
-from .icp import ICP
+from .icp.hooks import Inspector
+from .icp.loop import ICP
 from .preprocess import as_cloud
-from .types import Cloud, Result
+from .types import Cloud, Diagnostics, Result
 
 
 def align(
@@ -19,10 +21,10 @@ def align(
     variant: str | None = None,
     init: np.ndarray | None = None,
     config: str | Path | ICPConfig | dict | None = None,
-    inspector=None,
+    inspector: Inspector | None = None,
     prior_pose: np.ndarray | None = None,
     prior_information: np.ndarray | None = None,
-    **overrides,
+    **overrides: Any,
 ) -> Result:
     """Register ``source`` onto ``target`` and report how well it went.
 
@@ -33,14 +35,14 @@ def align(
         (counted in the result).
     variant : str, optional
         ``point_to_point``, ``point_to_line`` (2D), ``point_to_plane`` (3D), ``gicp``, or ``auto``
-        (``registration.choose.choose_variant``: the lesson's flowchart on the data). Defaults to
+        (``registration.choose.choose_variant``: the variant choice from the data's local structure). Defaults to
         the config's variant, else ``point_to_line`` for 2D and ``point_to_plane`` for 3D data.
         Naming only the variant gives its recommended
-        configuration (``config.schema.VARIANT_DEFAULTS``).
+        configuration (``Variant.defaults`` in ``registration.solvers``).
     init : (d+1, d+1) array, optional
         Initial ``T_target_source`` (e.g. from odometry). Identity when omitted.
     config : path, preset name, ICPConfig or dict, optional
-        A YAML preset (``configs/*.yaml`` or a name such as ``"lesson_2d"``) or a config object;
+        A YAML preset (a path, or a bundled name such as ``"lesson_2d"``) or a config object;
         ``overrides`` win over it.
     inspector : Inspector, optional
         Receives the loop's progress (see ``registration.viz``).
@@ -75,3 +77,48 @@ def align(
     return ICP(cfg, inspector=inspector).register(
         src, tgt, init=init, prior_pose=prior_pose, prior_information=prior_information
     )
+
+
+def diagnose(
+    source: np.ndarray | Cloud,
+    target: np.ndarray | Cloud,
+    T_target_source: np.ndarray,
+    *,
+    variant: str | None = None,
+    config: str | Path | ICPConfig | dict | None = None,
+    init: np.ndarray | None = None,
+    **overrides: Any,
+) -> Diagnostics:
+    """Our quality report of a given pose, as ``align`` computes it at the end of a registration.
+
+    For any estimate (another library's, a pose-graph edge, a guess): the clouds are prepared as
+    for a registration with the same configuration, and the diagnostics are computed at
+    ``T_target_source`` on the finest level with one fresh association.
+
+    Parameters
+    ----------
+    source, target : (N, d) / (M, d) arrays or Cloud
+        Points in their own frames, metres.
+    T_target_source : (d+1, d+1) array
+        The pose to judge (rigid).
+    variant, config, **overrides
+        As for ``align``: the metric, gates, kernel and quality thresholds of the report.
+    init : (d+1, d+1) array, optional
+        The guess the pose started from, for the jump gates (``quality.max_translation`` /
+        ``max_rotation_deg``); default: the pose itself (no jump).
+
+    Returns
+    -------
+    Diagnostics
+        ``n_inliers``, ``fitness``, ``inlier_rmse``, ``hessian``, eigen-analysis, ``covariance``,
+        ``quality`` -- each as defined in ``Result``.
+
+    Raises
+    ------
+    RegistrationError
+        For unusable input or configuration, with a one-line message.
+    """
+    src = as_cloud(source, "source")
+    tgt = as_cloud(target, "target")
+    cfg = resolve_config(variant=variant, config=config, dim=src.dim, **overrides)
+    return ICP(cfg).diagnose(src, tgt, np.asarray(T_target_source, dtype=float), init=init)

@@ -14,6 +14,10 @@ from typing import Annotated
 import numpy as np
 import typer
 
+from . import resources
+from .backends import BACKENDS
+from .solvers import VARIANTS
+
 EXIT_OK, EXIT_INTERNAL, EXIT_USAGE, EXIT_NOT_CONVERGED, EXIT_QUALITY = 0, 1, 2, 3, 4
 
 EXIT_HELP = (
@@ -123,12 +127,12 @@ def _summary(result) -> str:
 def align(
     source: Annotated[str, typer.Argument(help="Source file (moved onto the target); log.clf.bz2#N for a scan.")],
     target: Annotated[str, typer.Argument(help="Target file.")],
-    variant: Annotated[str | None, typer.Option(help="point_to_point | point_to_line | point_to_plane | gicp | "
-                                                     "auto")] = None,
-    config: Annotated[str | None, typer.Option(help="YAML preset (a path, or a name in configs/).")] = None,
+    variant: Annotated[str | None, typer.Option(help=" | ".join((*VARIANTS.names(), "auto")))] = None,
+    config: Annotated[str | None, typer.Option(help="YAML preset: a path, or a bundled name ("
+                                                    + ", ".join(resources.presets()) + ").")] = None,
     init: Annotated[str | None, typer.Option(help="Initial T_target_source: matrix file, x,y,yaw or "
                                                   "x,y,z,roll,pitch,yaw (m, rad).")] = None,
-    backend: Annotated[str | None, typer.Option(help="native | open3d | open3d_tensor | small_gicp")] = None,
+    backend: Annotated[str | None, typer.Option(help=" | ".join(BACKENDS.names()))] = None,
     voxel: Annotated[str | None, typer.Option(help="Voxel size (m), or a coarse-to-fine list: 1.0,0.5,0.25")] = None,
     max_distance: Annotated[float | None, typer.Option(help="Correspondence distance gate (m).")] = None,
     output: Annotated[Path | None, typer.Option(help="Write every Result field + config as JSON.")] = None,
@@ -297,13 +301,24 @@ def study(
 
 @app.command()
 def variants() -> None:
-    """List every variant and option with its meaning, default and valid range (from the schema)."""
-    from .config.schema import KERNELS, VARIANT_DEFAULTS, VARIANTS, ICPConfig, QualityGates
+    """List every variant, kernel, backend and option with its meaning, default and range (from the registries)."""
+    from .config.schema import ICPConfig, QualityGates
+    from .weighting import KERNELS
 
-    typer.echo("variants: " + ", ".join(VARIANTS))
-    typer.echo("kernels:  " + ", ".join(KERNELS))
-    for v, d in VARIANT_DEFAULTS.items():
-        typer.echo(f"  {v} defaults: {d}")
+    typer.echo("variants:")
+    for v in VARIANTS.entries():
+        dims = "/".join(f"{d}D" for d in v.dims)
+        typer.echo(f"  {v.name} ({dims}): {v.description}\n      defaults: {dict(v.defaults)}; {v.reference}")
+    typer.echo("kernels:")
+    for k in KERNELS.entries():
+        tuning = "" if k.tuning is None else f"; MAD tuning k = {k.tuning}"
+        libs = f"; also on {', '.join(k.libraries)}" if k.libraries else ""
+        typer.echo(f"  {k.name}: {k.description}{tuning}{libs}")
+    typer.echo("backends:")
+    for b in BACKENDS.entries():
+        dims = "/".join(f"{d}D" for d in b.dims)
+        typer.echo(f"  {b.name} ({dims}; {', '.join(b.variants)}): {b.description}")
+    typer.echo("presets: " + ", ".join(resources.presets()))
     for title, model in (("options", ICPConfig), ("quality gates (quality.*)", QualityGates)):
         typer.echo(f"\n{title}:")
         for name, f in model.model_fields.items():

@@ -15,7 +15,7 @@ import numpy as np
 
 from . import lie
 from .config import resolve_config
-from .icp import ICP
+from .icp.loop import ICP
 from .io import read_carmen, read_relations, scan_to_cloud
 
 

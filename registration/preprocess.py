@@ -1,21 +1,102 @@
-"""Preparation shared by every variant: validation, invalid-point removal, normals, covariances."""
+"""Preparation shared by every variant and backend: validation, invalid points, voxels, normals, covariances."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal, Protocol
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from . import lie
 from .types import Cloud, RegistrationError
 
 __all__ = [
-    "centroid",
+    "FeatureNeeds",
     "as_cloud",
+    "centroid",
+    "crop_range",
     "drop_invalid",
+    "features",
+    "gicp_covariances",
+    "neighbours",
     "pca_normals",
     "scan_normals",
-    "gicp_covariances",
     "stride",
+    "voxel_downsample",
 ]
+
+
+class FeatureOptions(Protocol):
+    """The options feature estimation reads (``ICPConfig`` has them)."""
+
+    normals: Literal["auto", "scan", "pca"]
+    normal_k: int | None
+    min_linearity: float
+
+
+@dataclass(frozen=True)
+class FeatureNeeds:
+    """What one cloud of a pyramid level needs before a solver can use it.
+
+    Attributes
+    ----------
+    normals : bool
+        Unit normals (the target of point-to-line / point-to-plane; both clouds for the normal gate).
+    covariances : bool
+        Per-point covariances (both clouds of GICP).
+    voxelised : bool
+        The cloud was voxel-downsampled (chooses the neighbourhood size, ``neighbours``).
+    """
+
+    normals: bool
+    covariances: bool
+    voxelised: bool
+
+
+def neighbours(cfg: FeatureOptions, dim: int, voxelised: bool) -> int:
+    """The neighbourhood size for normals / covariances: ``cfg.normal_k``, else 7, or 15 for a raw
+    (not voxel-downsampled) 3D cloud.
+
+    Raw 3D scans need more: on a spinning LiDAR at full resolution the 7 nearest neighbours of a
+    point lie on its own scan ring (a line), whose PCA normal is arbitrary. After voxel
+    downsampling 7 neighbours are better: 15 span so large an area that normals blur. The
+    README ("3D") has the measurements behind both numbers.
+    """
+    if cfg.normal_k is not None:
+        return cfg.normal_k
+    return 15 if (dim == 3 and not voxelised) else 7
+
+
+def features(cloud: Cloud, needs: FeatureNeeds, cfg: FeatureOptions) -> Cloud:
+    """``cloud`` with the normals and covariances ``needs`` asks for, estimated where missing.
+
+    Normals: from the scan's neighbouring beams for ordered 2D scans (``normals="scan"``, or
+    ``"auto"``), else a PCA of ``neighbours(...)`` nearest points (Open3D's in 3D). With
+    ``min_linearity > 0`` points whose neighbourhood is not line- or plane-like enough are dropped.
+    Covariances: plane-regularised GICP covariances (Segal et al. 2009).
+    """
+    changes = {}
+    if needs.normals and cloud.normals is None:
+        use_scan = cfg.normals == "scan" or (cfg.normals == "auto" and cloud.ordered and cloud.dim == 2)
+        if use_scan:
+            if not cloud.ordered:
+                raise RegistrationError("normals='scan' needs an ordered scan; use normals='pca'")
+            normals, quality = scan_normals(cloud)
+        elif cloud.dim == 3 and cfg.min_linearity == 0.0:
+            normals, quality = o3d_normals(cloud.points, neighbours(cfg, 3, needs.voxelised)), None
+        else:
+            normals, quality = pca_normals(cloud.points, neighbours(cfg, cloud.dim, needs.voxelised))
+        changes["normals"] = normals
+        if cfg.min_linearity > 0.0 and quality is not None:
+            cloud = cloud.with_(**changes).select(quality >= cfg.min_linearity)
+            changes = {}
+    if needs.covariances and cloud.covariances is None:
+        if cloud.dim == 3:
+            changes["covariances"] = o3d_gicp_covariances(cloud.points, neighbours(cfg, 3, needs.voxelised))
+        else:
+            changes["covariances"] = gicp_covariances(cloud.points, neighbours(cfg, cloud.dim, needs.voxelised))
+    return cloud.with_(**changes) if changes else cloud
 
 
 def as_cloud(x, name: str) -> Cloud:
@@ -99,7 +180,7 @@ def pca_normals(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def scan_normals(cloud: Cloud, max_gap: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
-    """Normals of an ordered 2D scan from its neighbouring beams (the lesson's polyline normals).
+    """Normals of an ordered 2D scan from its neighbouring beams (normals of the scan's polyline).
 
     The tangent at point i is ``p[i+1] - p[i-1]`` over consecutive returns. Where a neighbour is
     farther than ``max_gap`` (a depth jump, an occlusion edge) the one-sided difference is used,
@@ -283,3 +364,42 @@ def o3d_gicp_covariances(points: np.ndarray, k: int, eps: float = 1e-3) -> np.nd
     against 13 ms for 6k points.
     """
     return plane_covariances(o3d_normals(points, k), eps)
+
+
+def translation(v: np.ndarray) -> np.ndarray:
+    """The homogeneous ``(d+1, d+1)`` translation by ``v`` (d,)."""
+    T = np.eye(v.size + 1)
+    T[:-1, -1] = v
+    return T
+
+
+@dataclass(frozen=True, eq=False)
+class CentredFrame:
+    """Both clouds of a registration centred on their own centroids.
+
+    Rotations are then linearised about the scene rather than a far-away origin: clouds with
+    UTM-sized coordinates register as well as clouds near zero, and the translation and rotation
+    blocks of the Hessian decouple. A pose ``T`` between the original frames is
+    ``T_c = Tr(-c_t) T Tr(c_s)`` between the centred ones.
+
+    Attributes
+    ----------
+    source_centroid, target_centroid : (d,) arrays
+        ``c_s`` and ``c_t``, in the source's and the target's frame (m).
+    """
+
+    source_centroid: np.ndarray
+    target_centroid: np.ndarray
+
+    def centred(self, T: np.ndarray) -> np.ndarray:
+        """``T_c = Tr(-c_t) T Tr(c_s)`` for a pose ``T`` between the original frames."""
+        return translation(-self.target_centroid) @ T @ translation(self.source_centroid)
+
+    def original(self, T_c: np.ndarray) -> np.ndarray:
+        """The pose between the original frames for a centred pose ``T_c``."""
+        return translation(self.target_centroid) @ T_c @ lie.inverse(translation(self.source_centroid))
+
+    @property
+    def sensor_origin(self) -> np.ndarray:
+        """The target sensor's origin (the target frame's origin) in centred coordinates."""
+        return -self.target_centroid

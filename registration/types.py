@@ -6,10 +6,11 @@ Every field is defined once, here, with its shape, units and frame.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 
-__all__ = ["Cloud", "IterationRecord", "QualityVerdict", "Result", "RegistrationError"]
+__all__ = ["Cloud", "Diagnostics", "IterationRecord", "QualityVerdict", "Result", "RegistrationError", "StopReason"]
 
 
 class RegistrationError(ValueError):
@@ -134,6 +135,35 @@ class Cloud:
         return Cloud(**fields)
 
 
+class StopReason(StrEnum):
+    """Why a registration (its finest level) stopped. A ``str``: ``reason == "step_size"`` holds.
+
+    Converged: ``STEP_SIZE`` (the increment fell below ``translation_tolerance`` and
+    ``rotation_tolerance``), ``COST_CHANGE`` (the relative cost change fell below
+    ``cost_tolerance``; for the Open3D tensor backend, Open3D's own fitness / RMSE criterion),
+    ``CYCLE`` (the last two increments cancel: nearest-neighbour ICP alternates between two
+    correspondence sets).
+    Not converged: ``MAX_ITERATIONS`` (the level's cap), ``TOO_FEW`` (fewer correspondences than
+    degrees of freedom, or no weight left), ``SINGULAR`` (the Gauss-Newton system could not be
+    solved), ``BACKEND`` (a library stopped without meeting our step criterion), ``BACKEND_NAN``
+    (a library returned a non-finite pose; its input pose is kept).
+    """
+
+    STEP_SIZE = "step_size"
+    COST_CHANGE = "cost_change"
+    CYCLE = "cycle"
+    MAX_ITERATIONS = "max_iterations"
+    TOO_FEW = "too_few_correspondences"
+    SINGULAR = "singular_system"
+    BACKEND = "backend"
+    BACKEND_NAN = "backend_nan"
+
+    @property
+    def converged(self) -> bool:
+        """True for the reasons that mean the pose is a fixed point of the iteration."""
+        return self in (StopReason.STEP_SIZE, StopReason.COST_CHANGE, StopReason.CYCLE)
+
+
 @dataclass(frozen=True)
 class IterationRecord:
     """One iteration of the ICP loop.
@@ -176,30 +206,25 @@ class QualityVerdict:
         return self.passed
 
 
-@dataclass(frozen=True, eq=False)
-class Result:
-    """Outcome of one registration. Immutable; arrays are read-only.
+_ARRAY_FIELDS = ("T_target_source", "hessian", "linearization_point", "eigenvalues", "eigenvectors",
+                 "degenerate_directions", "covariance")
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class Diagnostics:
+    """Our quality report of one pose: what the minimised metric says about it. Immutable.
+
+    ``Result`` extends it with how the registration got there; ``registration.diagnose`` returns
+    it for any pose. Every figure is computed on the finest pyramid level's prepared clouds (what
+    was minimised) at ``T_target_source``. Arrays are read-only.
 
     Attributes
     ----------
     T_target_source : (d+1, d+1) float array
         Homogeneous rigid transform mapping source points into the target frame:
         ``x_target = R @ x_source + t``.
-    converged : bool
-        True when a convergence criterion (step size or cost change) stopped the loop, False when
-        the iteration cap was hit or the loop had to stop early (too few correspondences).
-    stop_reason : str
-        One of ``"step_size"``, ``"cost_change"``, ``"cycle"`` (the last two increments cancel:
-        a 2-cycle between correspondence sets), ``"max_iterations"``,
-        ``"too_few_correspondences"``, ``"singular_system"``; from a backend also ``"backend"``
-        (the library stopped without meeting our step criterion: not converged) and
-        ``"backend_nan"`` (the library returned a non-finite pose; the input pose is kept).
-    iterations : int
-        Iterations run, over all pyramid levels; -1 when a backend does not report it.
-    history : tuple of IterationRecord
-        Per-iteration cost, inlier count, step size and kernel scale, in order.
     n_inliers : int
-        Inlier correspondences at the final pose (after gates, mutual check and trimming).
+        Inlier correspondences at the pose (after gates, mutual check and trimming).
     fitness : float
         ``n_inliers`` divided by the number of source points (after preprocessing), in [0, 1].
     inlier_rmse : float
@@ -207,7 +232,7 @@ class Result:
         minimised (Euclidean distance for point-to-point, distance along the normal for
         point-to-line/plane, Mahalanobis distance for GICP); metres (unitless for GICP).
     hessian : (k, k) float array
-        Gauss-Newton matrix ``J^T W J`` at the final pose, k = 3 (SE(2)) or 6 (SE(3)), for a left
+        Gauss-Newton matrix ``J^T W J`` at the pose, k = 3 (SE(2)) or 6 (SE(3)), for a left
         increment ``exp(xi) @ T`` with ``xi = (translation, rotation)`` expressed in the target
         frame, rotation taken about ``linearization_point``. With residuals in metres the
         translation block is unitless, the translation-rotation block is in m and the rotation
@@ -227,7 +252,7 @@ class Result:
         RMS distance (m) of the aligned source inliers from ``linearization_point``: the length
         that turns radians into metres when eigenvalues are compared. (Of all the finest level's
         source points when a backend reports its Hessian but not which points were inliers: the
-        small_gicp backend after convergence; on the lidar pair 15.6 m against 13.9 m.)
+        small_gicp backend after convergence.)
     degenerate_directions : (m, k) float array
         Unit twists (rows, in the same coordinates as ``hessian``) along which the problem is
         weakly constrained: scaled eigenvalue below ``degeneracy_threshold`` times the largest.
@@ -242,23 +267,9 @@ class Result:
     n_source, n_target : int
         Points of the finest level, on which the diagnostics are computed (after dropping
         invalid points, cropping, outlier removal and voxel downsampling).
-    n_dropped_source, n_dropped_target : int
-        Points dropped by preprocessing (NaN/inf, exact zeros, out of range, outliers); voxel
-        downsampling is not counted as dropping.
-    variant : str
-        The variant that was run (after resolving ``"auto"``).
-    backend : str
-        Who ran the iterations: ``native``, ``open3d`` (legacy pipeline), ``open3d_tensor`` (its
-        ``multi_scale_icp``) or ``small_gicp``.
-    extras : dict
-        Backend-specific facts (e.g. the library's own fitness), JSON-ready.
     """
 
     T_target_source: np.ndarray
-    converged: bool
-    stop_reason: str
-    iterations: int
-    history: tuple[IterationRecord, ...]
     n_inliers: int
     fitness: float
     inlier_rmse: float
@@ -274,22 +285,9 @@ class Result:
     quality: QualityVerdict
     n_source: int
     n_target: int
-    n_dropped_source: int = 0
-    n_dropped_target: int = 0
-    variant: str = ""
-    backend: str = "native"
-    extras: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        for name in (
-            "T_target_source",
-            "hessian",
-            "linearization_point",
-            "eigenvalues",
-            "eigenvectors",
-            "degenerate_directions",
-            "covariance",
-        ):
+        for name in _ARRAY_FIELDS:
             object.__setattr__(self, name, _frozen(getattr(self, name)))
 
     @property
@@ -302,11 +300,6 @@ class Result:
         """True when at least one weakly constrained direction was found."""
         return self.degenerate_directions.shape[0] > 0
 
-    @property
-    def ok(self) -> bool:
-        """Converged and every quality gate passed."""
-        return self.converged and self.quality.passed
-
     def to_dict(self) -> dict:
         """JSON-ready dictionary of every field (arrays as nested lists, inf as the string "inf")."""
 
@@ -314,6 +307,8 @@ class Result:
             if isinstance(v, np.ndarray):
                 return conv(v.tolist())
             if isinstance(v, float) and not np.isfinite(v):
+                return str(v)
+            if isinstance(v, StopReason):
                 return str(v)
             if isinstance(v, (list, tuple)):
                 return [conv(x) for x in v]
@@ -330,3 +325,52 @@ class Result:
                 v = {"passed": v.passed, "reasons": list(v.reasons)}
             out[name] = conv(v)
         return out
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class Result(Diagnostics):
+    """Outcome of one registration: the final pose with our ``Diagnostics`` of it, and how it was reached.
+
+    Immutable; arrays are read-only. Besides every field of ``Diagnostics`` (``T_target_source``,
+    ``n_inliers``, ``fitness``, ``inlier_rmse``, ``hessian``, ``linearization_point``,
+    ``eigenvalues``, ``eigenvectors``, ``condition_number``, ``rotation_scale``,
+    ``degenerate_directions``, ``covariance``, ``sigma2``, ``quality``, ``n_source``,
+    ``n_target``, defined there):
+
+    Attributes
+    ----------
+    converged : bool
+        True when a convergence criterion (step size, cost change or a 2-cycle) stopped the
+        finest level, False when the iteration cap was hit or the loop had to stop early.
+    stop_reason : StopReason
+        Why the finest level stopped (a ``str`` enum, see ``StopReason``).
+    iterations : int
+        Iterations run, over all pyramid levels; -1 when a backend does not report it.
+    history : tuple of IterationRecord
+        Per-iteration cost, inlier count, step size and kernel scale, in order.
+    n_dropped_source, n_dropped_target : int
+        Points dropped by preprocessing (NaN/inf, exact zeros, out of range, outliers); voxel
+        downsampling is not counted as dropping.
+    variant : str
+        The variant that was run (after resolving ``"auto"``).
+    backend : str
+        Who ran the iterations: ``native``, ``open3d`` (legacy pipeline), ``open3d_tensor`` (its
+        ``multi_scale_icp``) or ``small_gicp``.
+    extras : dict
+        Backend-specific facts (e.g. the library's own fitness), JSON-ready.
+    """
+
+    converged: bool
+    stop_reason: StopReason
+    iterations: int
+    history: tuple[IterationRecord, ...]
+    n_dropped_source: int = 0
+    n_dropped_target: int = 0
+    variant: str = ""
+    backend: str = "native"
+    extras: dict = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        """Converged and every quality gate passed."""
+        return self.converged and self.quality.passed

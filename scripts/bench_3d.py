@@ -32,18 +32,18 @@ Methods (the ICP objects, loaded clouds and any converted inputs are built outsi
   recommended defaults, for point_to_point / point_to_plane / gicp (open3d_tensor: no gicp, and
   only at voxels >= ``--tensor-min-voxel``); small_gicp gicp with ``vgicp_resolution=--vgicp-voxel``
   (VGICP); native point_to_plane with
-  ``trim_ratio=0.9, kernel="huber"``; the presets ``configs/point_to_plane.yaml`` and
-  ``configs/gicp.yaml`` (voxels 1 / 0.5 / 0.25 m; on the 0.5 m workload scaled to 2 / 1 / 0.5 m;
+  ``trim_ratio=0.9, kernel="huber"``; the presets ``point_to_plane`` and
+  ``gicp`` (voxels 1 / 0.5 / 0.25 m; on the 0.5 m workload scaled to 2 / 1 / 0.5 m;
   not run at full resolution, which a voxel list cannot express). The call is timed as a whole
   (``total``); a subclass of ``ICP`` defined here (no library change, no behaviour change) times
-  the preparation the loop runs, ``ICP._prepare`` (drop invalid points, crop, centre) and
-  ``ICP._level_clouds`` (voxel downsampling, normals, covariances): ``prep``. ``reg = total -
-  prep``: the kd-tree build, the iterations and the final diagnostics. Of ``reg``, ``loop`` is
-  ``ICP._run_level`` (native) or the backend's ``run_level`` / ``run_pyramid`` (library call plus
-  its conversions and checks), ``diag`` is ``ICP._diagnose`` (one association or the backend's own
+  the three public steps ``register`` is made of: ``ICP.prepare`` (drop invalid points, crop,
+  centre) with every pyramid level built up front (voxel downsampling, normals, covariances, a
+  backend's own features: small_gicp's normals / covariances, point clouds, tree and VGICP voxel
+  map) is ``prep``; ``reg = total - prep``: the kd-tree build, the iterations and the final
+  diagnostics. Of ``reg``, ``loop`` is the backend's ``run`` (our loop, or the library call plus
+  its conversions and checks), ``diag`` is ``ICP.result`` (one association or the backend's own
   final system, Hessian, covariance, degeneracy, quality gates at the final pose), which the peers
-  do not compute. A backend's ``features`` (small_gicp: its own normals / covariances, point
-  clouds, tree and VGICP voxel map, made during ``_level_clouds``) count as ``prep``.
+  do not compute.
 * ``direct, our inputs`` (for target 2): exactly the library calls our Open3D / small_gicp
   backend makes, with the same parameters, on the same prepared (centred, downsampled) points,
   normals and covariances our preparation produced (prepared outside the timer; Open3D's GICP gets
@@ -51,7 +51,7 @@ Methods (the ICP objects, loaded clouds and any converted inputs are built outsi
   our backend would estimate, outside the timer): Open3D ``PointCloud`` construction +
   ``registration_icp`` / ``registration_generalized_icp``; Open3D tensor ``PointCloud`` +
   ``multi_scale_icp`` with one scale (single-level workloads only); small_gicp ``align`` on the
-  very objects our backend's ``features`` made during our preparation (so, like the backend's
+  very objects our backend's ``prepare`` made during our preparation (so, like the backend's
   ``reg``, it excludes them). ``dT`` in the wrapper table checks it is the same work:
   the pose difference to our backend's result.
 * ``Open3D`` (legacy pipelines, called as a user would, from the raw points): prepare =
@@ -247,23 +247,21 @@ class Method:
         return min(getattr(s, attr) for s in self.samples)
 
 
-def _translation(v: np.ndarray) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, 3] = v
-    return T
-
-
 # ============================================================================= ours
 def _timed_icp_class():
-    """A subclass of ``registration.ICP`` that only adds timers around its preparation, loop and diagnostics."""
+    """A subclass of ``registration.ICP`` that only adds timers around its three public steps.
+
+    ``register`` is ``prepare`` -> ``backend.run`` -> ``result``: the preparation (cleaning, centring,
+    and here every pyramid level built up front: voxels, normals, covariances, a backend's own
+    features) is ``prep``, the backend's ``run`` is ``loop``, ``result`` (our diagnostics) is ``diag``.
+    """
     from registration import ICP
 
     class TimedICP(ICP):
         def __init__(self, config) -> None:
             super().__init__(config)
             self.clock = {"prep": 0.0, "loop": 0.0, "diag": 0.0}
-            if self.backend is not None:
-                self.backend = _TimedBackend(self.backend, self.clock)
+            self.backend = _TimedBackend(self.backend, self.clock)
 
         def _tick(self, key, fn, *a):
             t0 = time.perf_counter()
@@ -272,46 +270,36 @@ def _timed_icp_class():
             finally:
                 self.clock[key] += time.perf_counter() - t0
 
-        def _prepare(self, cloud, name):
-            return self._tick("prep", super()._prepare, cloud, name)
+        def prepare(self, source, target, init=None):
+            def build():
+                pair = super(TimedICP, self).prepare(source, target, init)
+                pair.pyramid.build()  # the levels' preparation, otherwise done lazily inside run
+                return pair
 
-        def _level_clouds(self, src, tgt, level, cache):
-            return self._tick("prep", super()._level_clouds, src, tgt, level, cache)
+            return self._tick("prep", build)
 
-        def _run_level(self, *a):
-            return self._tick("loop", super()._run_level, *a)
-
-        def _diagnose(self, *a):
-            return self._tick("diag", super()._diagnose, *a)
+        def result(self, pair, outcome):
+            return self._tick("diag", super().result, pair, outcome)
 
     return TimedICP
 
 
 class _TimedBackend:
-    """Stands in for a backend module: times its ``run_level`` / ``run_pyramid`` into the ICP's loop clock.
+    """Stands in for a backend: times its ``run`` into the ICP's loop clock, forwards everything else."""
 
-    ``features`` (a backend estimating a level's normals / covariances itself) is forwarded as is: it
-    runs inside ``_level_clouds``, so it is already counted as preparation.
-    """
-
-    def __init__(self, module, clock: dict) -> None:
-        self.module = module
+    def __init__(self, backend, clock: dict) -> None:
+        self._backend = backend
         self.clock = clock
-        if hasattr(module, "features"):
-            self.features = module.features
-        if hasattr(module, "run_pyramid"):
-            self.run_pyramid = self._timed(module.run_pyramid)
-        if hasattr(module, "run_level"):
-            self.run_level = self._timed(module.run_level)
 
-    def _timed(self, fn):
-        def run(*a, **kw):
-            t0 = time.perf_counter()
-            try:
-                return fn(*a, **kw)
-            finally:
-                self.clock["loop"] += time.perf_counter() - t0
-        return run
+    def __getattr__(self, name):
+        return getattr(self._backend, name)
+
+    def run(self, *a, **kw):
+        t0 = time.perf_counter()
+        try:
+            return self._backend.run(*a, **kw)
+        finally:
+            self.clock["loop"] += time.perf_counter() - t0
 
 
 def ours_method(key: str, label: str, cfg, wl: Workload, TimedICP) -> Method:
@@ -367,13 +355,11 @@ def reference_method(cfg, wl: Workload, threads: int) -> Method | None:
     levels = build_levels(cfg)
     if len(levels) != 1:
         return None
-    src = icp._prepare(wl.src_cloud, "source")
-    tgt = icp._prepare(wl.tgt_cloud, "target")
-    cache: dict = {}
-    s_l, t_l = icp._level_clouds(src.cloud, tgt.cloud, levels[0], cache)
-    Tc = _translation(-tgt.centroid) @ wl.init @ _translation(src.centroid)
-    back = _translation(tgt.centroid)
-    fwd = _translation(-src.centroid)
+    pair = icp.prepare(wl.src_cloud, wl.tgt_cloud, wl.init)
+    lc = pair.pyramid[0]
+    s_l, t_l = lc.source, lc.target
+    Tc = pair.T_centred
+    original = pair.frame.original  # centred pose -> T_target_source
     level = levels[0]
     dmax = float(level.max_correspondence_distance)
     v = cfg.variant
@@ -393,8 +379,8 @@ def reference_method(cfg, wl: Workload, threads: int) -> Method | None:
         tn = None if t_l.normals is None else np.array(t_l.normals, order="C")
         scale = None
         if v == "point_to_plane" and cfg.kernel != "none":
-            scale = cfg.kernel_scale if cfg.kernel_scale is not None else ob._initial_scale(cfg, s_l, t_l, Tc, dmax)
-            kernel = ob._KERNELS[cfg.kernel](scale * scale if cfg.kernel == "geman_mcclure" else scale)
+            scale = cfg.kernel_scale if cfg.kernel_scale is not None else ob.initial_scale(cfg, s_l, t_l, Tc, dmax)
+            kernel = ob._loss(cfg, scale)
         if v == "gicp":
             fs, ft = ob.plane_normals(np.asarray(s_l.covariances)), ob.plane_normals(np.asarray(t_l.covariances))
             if fs is None or ft is None:
@@ -421,7 +407,7 @@ def reference_method(cfg, wl: Workload, threads: int) -> Method | None:
                                                      crit)
             T = np.asarray(r.transformation)
             dt = time.perf_counter() - t0
-            return Sample(0.0, dt, back @ T @ fwd, None, ns, nt)
+            return Sample(0.0, dt, original(T), None, ns, nt)
     elif cfg.backend == "open3d_tensor":
         import open3d as o3d
 
@@ -437,7 +423,7 @@ def reference_method(cfg, wl: Workload, threads: int) -> Method | None:
 
             sc = cfg.kernel_scale
             if sc is None:  # as the backend: MAD once at the initial pose, capped at finest voxel / 5
-                sc = ob._initial_scale(cfg, s_l, t_l, Tc, dmax)
+                sc = ob.initial_scale(cfg, s_l, t_l, Tc, dmax)
                 if level.voxel_size is not None:
                     sc = min(sc, level.voxel_size / 5.0)
             est_kernel = tb.robust_kernel(cfg.kernel, sc)
@@ -458,14 +444,14 @@ def reference_method(cfg, wl: Workload, threads: int) -> Method | None:
                                      o3d.core.Tensor(Tc), est)
             T = np.asarray(r.transformation.numpy())
             dt = time.perf_counter() - t0
-            return Sample(0.0, dt, back @ T @ fwd, None, ns, nt)
+            return Sample(0.0, dt, original(T), None, ns, nt)
     else:
         import small_gicp
 
         typ = {"point_to_point": "ICP", "point_to_plane": "PLANE_ICP", "gicp": "GICP"}[v]
-        # the backend's small_gicp objects, made by its ``features`` during our preparation (not timed
+        # the backend's small_gicp objects, made by its ``prepare`` during our preparation (not timed
         # here, as they are not timed in the backend's reg either)
-        hs, ht = cache[("handles", level.voxel_size)]
+        hs, ht = lc.source_handle, lc.target_handle
         opts = dict(init_T_target_source=Tc, max_correspondence_distance=dmax, num_threads=threads,
                     max_iterations=level.max_iterations, rotation_epsilon=cfg.rotation_tolerance,
                     translation_epsilon=cfg.translation_tolerance)
@@ -481,7 +467,7 @@ def reference_method(cfg, wl: Workload, threads: int) -> Method | None:
                 r = small_gicp.align(ht["pc"], hs["pc"], ht["tree"], registration_type=typ, **opts)
             T = np.asarray(r.T_target_source)
             dt = time.perf_counter() - t0
-            return Sample(0.0, dt, back @ T @ fwd, int(r.iterations) + 1, ns, nt)
+            return Sample(0.0, dt, original(T), int(r.iterations) + 1, ns, nt)
 
     return Method(key, "direct, our inputs", label, run)
 

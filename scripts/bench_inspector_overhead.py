@@ -58,9 +58,9 @@ import numpy as np
 from _bench_common import Output, environment, interleaved, med, pct, verdict
 
 from registration import ICP, lie, resolve_config
+from registration.icp.hooks import IterationState, NullInspector
 from registration.icp.loop import _translation
 from registration.io import load_cloud, read_carmen, read_relations, scan_to_cloud
-from registration.viz.inspector import IterationState, NullInspector
 
 REPO = Path(__file__).resolve().parents[1]
 ACES_LOG = REPO / "registration/resources/data/carmen-2d/aces.clf.bz2"

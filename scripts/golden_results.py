@@ -38,6 +38,27 @@ def _data(rel: str) -> Path:
     raise FileNotFoundError(rel)
 
 
+_DIAG = ("T", "n_inliers", "fitness", "inlier_rmse", "hessian", "eigenvalues", "condition_number", "rotation_scale",
+         "n_degenerate", "covariance", "sigma2", "quality", "n_source", "n_target")
+
+
+def _diag_fields(res) -> dict:
+    """The diagnostics' fields only (a ``Result`` before, a ``Diagnostics`` after)."""
+    res = _Defaults(res)
+    return {k: v for k, v in _fields(res).items() if k in _DIAG}
+
+
+class _Defaults:
+    """Attribute access with neutral values for the convergence fields a ``Diagnostics`` lacks."""
+
+    def __init__(self, obj) -> None:
+        self._obj = obj
+
+    def __getattr__(self, name):
+        neutral = {"converged": False, "stop_reason": "", "iterations": 0, "history": ()}
+        return getattr(self._obj, name, neutral.get(name))
+
+
 def _fields(res) -> dict:
     out = {
         "T": np.array(res.T_target_source),
@@ -84,9 +105,9 @@ def capture() -> dict:
 
     out: dict = {}
 
-    def run(key, fn):
+    def run(key, fn, fields=_fields):
         try:
-            out[key] = _fields(fn())
+            out[key] = fields(fn())
         except Exception as exc:  # noqa: BLE001 - an error is a result too, compared by message
             out[key] = {"error": f"{type(exc).__name__}: {exc}"}
 
@@ -200,15 +221,21 @@ def capture() -> dict:
 
     # --- study diagnostics at fixed poses
     try:
-        from registration import diagnose as diag_fn  # the new public function
-    except ImportError:
+        from registration import diagnose as new_diag  # the public function
+
+        def diag_fn(s, t, T, cfg):
+            return new_diag(s, t, T, config=cfg)
+    except ImportError:  # before it existed: the studies' helper
         from registration.studies.harness import diagnose_at as diag_fn
     dcfg = resolve_config(variant="point_to_plane", max_correspondence_distance=1.0, kernel="none")
     for k, G in enumerate(guesses):
-        run(("diag", k), lambda G=G: diag_fn(ls, lt, G, dcfg))
+        U, _, Vt = np.linalg.svd(G[:3, :3])  # the reference pose file carries 7 digits: a proper rotation first
+        G = G.copy()
+        G[:3, :3] = U @ Vt
+        run(("diag", k), lambda G=G: diag_fn(ls, lt, G, dcfg), _diag_fields)
     dcfg2 = resolve_config(config="scan2d_robust")
     for k, (s, t, T0) in enumerate(pairs[:4]):
-        run(("diag2d", k), lambda s=s, t=t, T0=T0: diag_fn(s, t, T0, dcfg2))
+        run(("diag2d", k), lambda s=s, t=t, T0=T0: diag_fn(s, t, T0, dcfg2), _diag_fields)
     return out
 
 

@@ -12,6 +12,7 @@ from test_backends import TIGHT, assert_complete, assert_in_plane_degenerate, po
 
 import registration as reg
 from registration import lie
+from registration.backends import BACKENDS
 from registration.backends import open3d_tensor_backend as tensor
 from registration.config import resolve_config
 from registration.correspondences.kdtree import KDTreeMatcher
@@ -68,13 +69,13 @@ def test_once_estimated_scale_is_capped_at_a_fifth_of_the_voxel(lidar, monkeypat
     assert {r.history[0].kernel_scale for _, _, r in res} == {0.05}
     # the once-estimated MAD scales before the cap, one per initial pose
     seen = []
-    real = tensor._initial_scale
+    real = tensor.initial_scale
 
     def spy(*a, **k):
         seen.append(real(*a, **k))
         return seen[-1]
 
-    monkeypatch.setattr(tensor, "_initial_scale", spy)
+    monkeypatch.setattr(tensor, "initial_scale", spy)
     _errors_from_guesses(lidar, PYRAMID, variant="point_to_plane")
     assert len(seen) == 12 and min(seen) > 0.1
 
@@ -153,19 +154,20 @@ def test_records(lidar):
 
 
 # --------------------------------------------------------------------------- what the loop is handed
-def _inputs(src, tgt, variant="point_to_plane", **overrides):
-    icp = ICP(resolve_config(variant=variant, backend="open3d_tensor", **overrides))
-    s, t = icp._prepare(Cloud(src), "source"), icp._prepare(Cloud(tgt), "target")
-    return icp, s.cloud, t.cloud
+def _run(src, tgt, levels, T0, **overrides):
+    """The tensor backend's run on our prepared pair with the given levels, and that pyramid."""
+    icp = ICP(resolve_config(variant="point_to_plane", backend="open3d_tensor", **overrides))
+    pair = icp.prepare(Cloud(src), Cloud(tgt))
+    pyramid = pair.pyramid.with_levels(levels)
+    return BACKENDS.get("open3d_tensor").run(pyramid, T0, icp.context(pair.frame)), pyramid
 
 
 def test_pairs_are_ours_at_the_final_pose(corner):
     """Open3D's finest scale is our finest level point for point: its pairs are our nearest neighbours."""
     src, tgt, _ = corner
-    icp, s, t = _inputs(src, tgt, kernel="none", voxel_size=0.05)
     levels = [Level(1, 0.1, 1.0, 30), Level(1, 0.05, 0.5, 30)]
-    out = tensor.run_pyramid(icp, levels, s, t, np.eye(4))
-    s_l, t_l = icp._level_clouds(s, t, levels[-1], {})
+    out, pyramid = _run(src, tgt, levels, np.eye(4), kernel="none", voxel_size=0.05)
+    s_l, t_l = pyramid.finest().source, pyramid.finest().target
     sel, tidx = out.pairs
     _, idx = KDTreeMatcher(t_l.points, None).match(lie.transform_points(out.T, s_l.points), 0.5)
     assert np.array_equal(sel, np.flatnonzero(idx >= 0)) and np.array_equal(tidx, idx[sel])
@@ -174,18 +176,16 @@ def test_pairs_are_ours_at_the_final_pose(corner):
 def test_no_correspondences_gives_back_the_input_pose(corner):
     """Open3D returns the identity when nothing is within the gate; we return the pose and say why."""
     src, tgt, _ = corner
-    icp, s, t = _inputs(src, tgt, kernel="none")
     T0 = np.eye(4)
     T0[:3, 3] = [50.0, 0.0, 0.0]
-    out = tensor.run_pyramid(icp, [Level(1, None, 0.5, 30)], s, t, T0)
+    out, _ = _run(src, tgt, [Level(1, None, 0.5, 30)], T0, kernel="none")
     assert out.stop_reason == "too_few_correspondences" and out.pairs is None
     assert np.array_equal(out.T, T0)
 
 
 def test_nan_gives_back_the_input_pose(corner, monkeypatch):
     src, tgt, _ = corner
-    icp, s, t = _inputs(src, tgt, kernel="none")
-    real = tensor._treg.multi_scale_icp
+    real = tensor._treg().multi_scale_icp
 
     class Poisoned:
         def __init__(self, res):
@@ -195,9 +195,9 @@ def test_nan_gives_back_the_input_pose(corner, monkeypatch):
         def __getattr__(self, name):
             return getattr(self.res, name)
 
-    monkeypatch.setattr(tensor._treg, "multi_scale_icp", lambda *a: Poisoned(real(*a)))
+    monkeypatch.setattr(tensor._treg(), "multi_scale_icp", lambda *a: Poisoned(real(*a)))
     T0 = lie.exp(np.array([0.01, 0.0, 0.0, 0.0, 0.0, 0.001]))
-    out = tensor.run_pyramid(icp, [Level(1, None, 0.5, 30)], s, t, T0)
+    out, _ = _run(src, tgt, [Level(1, None, 0.5, 30)], T0, kernel="none")
     assert out.stop_reason == "backend_nan" and out.pairs is None and np.array_equal(out.T, T0)
 
 

@@ -10,10 +10,13 @@ import pytest
 
 import registration as reg
 from registration import lie
-from registration.backends import open3d_backend, small_gicp_backend
+from registration.backends import BACKENDS as BACKENDS_REG
+from registration.backends import open3d_backend
+from registration.backends.base import LevelClouds
 from registration.config import resolve_config
 from registration.icp.loop import ICP
 from registration.icp.multiscale import Level
+from registration.preprocess import CentredFrame
 from registration.types import Cloud, RegistrationError
 
 BACKENDS = ("native", "open3d", "small_gicp")
@@ -174,18 +177,17 @@ def test_open3d_covariances_go_over_as_normals():
 
 # --------------------------------------------------------------------------- what the loop is handed
 def _level_inputs(src, tgt, variant, **overrides):
-    """The prepared, centred clouds and initial pose a backend's run_level receives."""
+    """The prepared, centred finest level a backend's run_level receives, and its run context."""
     icp = ICP(resolve_config(variant=variant, backend="native", **overrides))
-    s, t = icp._prepare(Cloud(src), "source"), icp._prepare(Cloud(tgt), "target")
-    level = Level(1, None, icp.cfg.max_correspondence_distance, icp.cfg.max_iterations)
-    s_l, t_l = icp._level_clouds(s.cloud, t.cloud, level, {})
-    return icp, level, s_l, t_l
+    pair = icp.prepare(Cloud(src), Cloud(tgt))
+    return pair.pyramid.finest(), icp.context(pair.frame)
 
 
 def test_open3d_pairs_are_at_the_final_pose(corner):
     src, tgt, _ = corner
-    icp, level, s, t = _level_inputs(src, tgt, "point_to_plane", kernel="none")
-    out = open3d_backend.run_level(icp, 0, level, s, t, np.eye(4))
+    lc, ctx = _level_inputs(src, tgt, "point_to_plane", kernel="none")
+    s, t = lc.source, lc.target
+    out = BACKENDS_REG.get("open3d").run_level(lc, np.eye(4), ctx, 0)
     sel, tidx = out.pairs
     assert np.all(np.diff(sel) > 0)
     pc = [o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.array(c.points))) for c in (s, t)]
@@ -228,7 +230,8 @@ def test_open3d_gicp_nan_gives_back_the_input_pose(plane):
     s = Cloud(src - src.mean(axis=0), covariances=Cs)
     t = Cloud(tgt - tgt.mean(axis=0), covariances=Ct)
     T0 = lie.exp(np.array([0.01, 0.0, 0.0, 0.0, 0.0, 0.001]))
-    out = open3d_backend.run_level(icp, 0, Level(1, None, 1.0, 30), s, t, T0)
+    lc = LevelClouds(0, Level(1, None, 1.0, 30), s, t)
+    out = BACKENDS_REG.get("open3d").run_level(lc, T0, icp.context(CentredFrame(np.zeros(3), np.zeros(3))), 0)
     assert out.stop_reason == "backend_nan" and out.pairs is None and out.iterations == -1
     assert np.all(np.isfinite(out.T)) and np.array_equal(out.T, T0)
 
@@ -273,11 +276,11 @@ def test_unsupported_options_raise(corner, backend, variant, overrides, message)
     assert backend in str(info.value)
 
 
-@pytest.mark.parametrize("module", [open3d_backend, small_gicp_backend])
-def test_2d_clouds_are_refused(module):
+@pytest.mark.parametrize("backend", ["open3d", "small_gicp"])
+def test_2d_clouds_are_refused(backend):
     pts = room_corner(300)[:, :2]
     with pytest.raises(RegistrationError, match="3D clouds only"):
-        reg.align(pts, pts, variant="point_to_point", backend=module.NAME, kernel="none", trim_ratio=1.0)
+        reg.align(pts, pts, variant="point_to_point", backend=backend, kernel="none", trim_ratio=1.0)
 
 
 # --------------------------------------------------------------------------- real lidar

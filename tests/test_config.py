@@ -10,7 +10,8 @@ from conftest import room_2d
 
 import registration as reg
 from registration import lie
-from registration.config import VARIANT_DEFAULTS, ICPConfig, resolve_config
+from registration.config import ICPConfig, resolve_config
+from registration.solvers import VARIANTS
 
 CONFIGS = sorted((Path(__file__).parents[1] / "registration" / "resources" / "presets").glob("*.yaml"))
 
@@ -37,7 +38,7 @@ def test_precedence_defaults_yaml_overrides(tmp_path):
     p = tmp_path / "c.yaml"
     p.write_text("variant: point_to_line\nmax_iterations: 33\nkernel: huber\n")
     base = resolve_config(variant="point_to_line")
-    assert base.kernel == VARIANT_DEFAULTS["point_to_line"]["kernel"]
+    assert base.kernel == VARIANTS.get("point_to_line").defaults["kernel"]
     assert base.max_iterations == ICPConfig().max_iterations
     from_yaml = resolve_config(config=p)
     assert from_yaml.max_iterations == 33 and from_yaml.kernel == "huber"

@@ -10,8 +10,12 @@ import numpy as np
 import pytest
 
 from registration import lie
-from registration.solvers import GICP, SOLVERS, Pairs, PointToLine, PointToPlane, PointToPoint, make_prior, procrustes
+from registration.solvers import VARIANTS, Pairs, make_prior
 from registration.solvers.base import solve_increment
+from registration.solvers.gicp import GICP
+from registration.solvers.point_to_line import PointToLine
+from registration.solvers.point_to_plane import PointToPlane
+from registration.solvers.point_to_point import PointToPoint, procrustes
 
 SEED = 1234
 
@@ -291,12 +295,13 @@ def test_linearize_matches_finite_differences(name, dim):
         J[:, :, j] = (rp - rm) / (2 * h)
     H_fd = np.einsum("n,nij,nik->jk", w, J, J)
     g_fd = np.einsum("n,nij,ni->j", w, J, r0)
-    H, g = SOLVERS[name]().linearize(pairs, w)
+    H, g = VARIANTS.get(name).solver().linearize(pairs, w)
     assert H.shape == (k, k) and g.shape == (k,)
     np.testing.assert_allclose(H, H_fd, rtol=1e-7, atol=1e-7 * np.abs(H_fd).max())
     np.testing.assert_allclose(g, g_fd, rtol=1e-7, atol=1e-7 * np.abs(g_fd).max())
     # and the scalar residuals the solver reports are the norms of that residual vector
-    np.testing.assert_allclose(np.abs(SOLVERS[name]().residuals(pairs)), np.linalg.norm(r0, axis=1), rtol=1e-12)
+    r = VARIANTS.get(name).solver().residuals(pairs)
+    np.testing.assert_allclose(np.abs(r), np.linalg.norm(r0, axis=1), rtol=1e-12)
 
 
 @pytest.mark.parametrize("dim", [2, 3])

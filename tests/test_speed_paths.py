@@ -17,11 +17,12 @@ import registration as reg
 from registration import lie
 from registration.backends import small_gicp_backend
 from registration.config import resolve_config
-from registration.config.schema import ICPConfig, kernel_scale_floor
-from registration.preprocess import spatial_order, voxel_downsample
-from registration.solvers import SOLVERS, Pairs
+from registration.config.schema import ICPConfig
+from registration.preprocess import FeatureNeeds, spatial_order, voxel_downsample
+from registration.solvers import VARIANTS, Pairs
 from registration.solvers.base import point_jacobian
 from registration.types import Cloud
+from registration.weighting import kernel_scale_floor
 
 LIDAR = Path(__file__).resolve().parents[1] / "registration" / "resources" / "data" / "lidar-pair"
 
@@ -124,7 +125,7 @@ def test_closed_form_point_to_point_sums_match_the_jacobian():
     rng = np.random.default_rng(2)
     s, q = rng.normal(size=(50, 3)), rng.normal(size=(50, 3))
     w = rng.random(50)
-    H, g = SOLVERS["point_to_point"]().linearize(Pairs(s, q, None, None), w)
+    H, g = VARIANTS.get("point_to_point").solver().linearize(Pairs(s, q, None, None), w)
     J = point_jacobian(s)
     np.testing.assert_allclose(H, np.einsum("n,nij,nik->jk", w, J, J), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(g, np.einsum("n,nij,ni->j", w, J, s - q), rtol=1e-12, atol=1e-12)
@@ -160,7 +161,8 @@ def test_small_gicp_features_are_our_features(lidar):
     pts = voxel_downsample(Cloud(lidar[1].points[np.einsum("ij,ij->i", lidar[1].points, lidar[1].points) > 0]),
                            0.25).points
     icp = reg.ICP(resolve_config(variant="gicp", backend="small_gicp", voxel_size=0.25))
-    c, handle = small_gicp_backend.features(icp, Cloud(pts), False, True, True, True)
+    prepared = icp.backend.prepare(Cloud(pts), "target", FeatureNeeds(False, True, True), icp.cfg)
+    c, handle = prepared.cloud, prepared.handle
     assert handle["tree"] is not None and handle["voxelmap"] is None
     np.testing.assert_allclose(c.covariances, o3d_gicp_covariances(pts, 7), atol=1e-6)
 

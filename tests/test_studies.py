@@ -1,8 +1,12 @@
-"""Comparison studies: reduced 2D and 3D studies end to end, determinism, resuming, Dask, sequences."""
+"""Comparison studies: reduced 2D and 3D studies end to end, determinism, resuming, Dask, sequences,
+the study file's schema, and run ids / spec hashes that stay those of existing results files."""
 
 from __future__ import annotations
 
+import ast
+import hashlib
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -10,9 +14,14 @@ import pandas as pd
 import pytest
 import yaml
 
-from registration import lie
+from registration import lie, resources
 from registration.studies import TIMING_COLUMNS, StudyError, load_study, run_sequence, run_study
+from registration.studies.datasets import PAIR_KINDS, pair_ids
+from registration.studies.engine import execute_all, spec_hash
+from registration.studies.pairs import expand_runs
 from registration.studies.perturb import Level, perturbation, run_seed
+from registration.studies.schema import PAIR_DATASETS
+from registration.studies.sequences import expand_sequence_runs
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDIES = ROOT / "registration" / "resources" / "studies"
@@ -217,3 +226,122 @@ def test_simulated_3d_folder_sequence_against_ground_truth(tmp_path):
     assert ours["ate_rmse"] < 0.05, ours["ate_rmse"]
     traj = file_interface.read_kitti_poses_file(tmp_path / "out" / "trajectories" / "sim" / "kiss-icp.kitti")
     assert traj.num_poses == 6
+
+
+# ----------------------------------------------------------------------------- the study file's schema
+_METHOD = "methods: [{name: a, variant: point_to_line}]\n"
+_DATASET = "datasets: [{name: d, kind: simulated_pair}]\n"
+
+
+@pytest.mark.parametrize("text, message", [
+    ("name: x\nmethods: [{name: a, variant: point_to_line, foo: 1}]\n" + _DATASET, "methods.0.foo: unknown key"),
+    ("name: x\n" + _METHOD + "datasets: [{name: d, kind: simulated_pair}, {name: e, kind: simulated_pair, "
+     "voxel_size: fine}]\n", "datasets.1.voxel_size: Input should be a valid number"),
+    ("name: x\n" + _METHOD + "datasets: [{name: d, kind: nope}]\n",
+     "datasets.0.kind: unknown kind 'nope' for a pairs study (allowed: pair, bunny_conf, relations, simulated_pair)"),
+    ("name: x\n" + _METHOD + "datasets: [{name: d, kind: carmen, log: a.clf}]\n", "datasets.0.kind: unknown kind"),
+    ("name: x\nkind: sequence\n" + _METHOD + "datasets: [{name: d, kind: carmen, log: a.clf, start: -1}]\n",
+     "datasets.0.start: Input should be greater than or equal to 0"),
+    ("name: x\nkind: odometry\n" + _METHOD + _DATASET, "kind: unknown kind 'odometry' for a study"),
+    ("name: x\nmethods: [{name: a, by_dataset: {'d*': {config: gicp, foo: 1}}}]\n" + _DATASET,
+     "methods.0.by_dataset.d*.foo: unknown key"),
+    ("name: x\nlevels: {easy: {translation: 0.1}}\n" + _METHOD + _DATASET, "levels.easy.rotation_deg: missing key"),
+    ("name: x\nmethods: [{name: a, variant: point_to_line}, {name: a, baseline: kiss_icp}]\n" + _DATASET,
+     "methods: duplicate name(s) a"),
+    ("name: x\nmethods: [{name: 'a|b', variant: point_to_line}]\n" + _DATASET, "methods.0.name: a name is"),
+    ("name: x\n" + _METHOD, "datasets: missing key"),
+])
+def test_schema_errors_name_the_key_path(text, message):
+    with pytest.raises(StudyError) as info:
+        load_study_text(text)
+    msg = str(info.value)
+    assert message in msg, msg
+    assert "\n" not in msg
+
+
+def test_anchor_keys_are_ignored_and_the_pair_kinds_agree():
+    study = load_study_text("name: x\nx-opts: &o {max_iterations: 5}\n"
+                            "methods: [{name: a, variant: point_to_line, options: *o}]\n" + _DATASET)
+    assert study.methods[0]["options"] == {"max_iterations": 5}
+    assert set(PAIR_DATASETS) == set(PAIR_KINDS)
+
+
+def test_a_bundled_study_loads_by_name(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # no aces_2d file here: the bundled one
+    study = load_study("aces_2d")
+    assert study.path == resources.study("aces_2d") and study.name == "aces_2d"
+    ds = study.datasets[0]
+    assert Path(ds["_base"]) == resources.study("aces_2d").parent.resolve()
+    assert len(pair_ids(ds)) == 348  # the relative log / relations paths resolve from the study's folder
+    with pytest.raises(StudyError, match="study file not found"):
+        load_study("no_such_study")
+
+
+def test_spec_hash_is_the_former_hash():
+    def old_hash(obj) -> str:  # registration.studies.harness._hash before the split
+        return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+    for obj in ({"b": 1, "a": [1.5, "x", None]}, "aces|a->b|easy|0|ours", {"p": Path("/x"), "n": 3}):
+        assert spec_hash(obj) == old_hash(obj)
+
+
+# (run id, spec hash) of every run of the bundled studies, computed before the studies package was
+# split (harness.expand_runs / run_sequence): count and the first 16 hex digits of the SHA-256 of
+# json.dumps([[run_id, spec_hash], ...]). A change here means that existing runs.jsonl files no
+# longer resume.
+BUNDLED_RUNS = {
+    ("aces_2d", None): (34452, "723ccb1effc7d9f8"),
+    ("aces_2d", 1): (33, "2e4675d18ef51e33"),
+    ("aces_2d", 2): (132, "4d4673719bc3a70a"),
+    ("pairs_3d", None): (2304, "56960ba6deb42697"),
+    ("pairs_3d", 1): (144, "9be8cc888064fd30"),
+    ("pairs_3d", 2): (288, "e799631ad1001713"),
+    ("sequences", None): (7, "65d2841f0dcc31cc"),
+    ("sequences", 1): (7, "484816d63dcdcd20"),
+    ("sequences", 50): (7, "1d8ad15818889187"),
+}
+
+
+@pytest.mark.parametrize("name, limit", list(BUNDLED_RUNS))
+def test_run_ids_and_spec_hashes_of_the_bundled_studies_are_unchanged(name, limit):
+    study = load_study(name)
+    if study.kind == "pairs":
+        specs = expand_runs(study, limit)
+    else:
+        specs = expand_sequence_runs(study, limit, ensure_data=False)  # a folder's path is not hashed
+    ids = [[s["run_id"], s["spec_hash"]] for s in specs]
+    digest = hashlib.sha256(json.dumps(ids).encode()).hexdigest()[:16]
+    assert (len(ids), digest) == BUNDLED_RUNS[(name, limit)]
+
+
+def _module_imports(path: Path) -> set[str]:
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = "." * node.level + (node.module or "")
+            out.add(base)
+            out.update(f"{base}.{a.name}" if node.module else base + a.name for a in node.names)
+    return out
+
+
+def test_the_engine_knows_nothing_of_pairs_or_sequences():
+    imports = _module_imports(ROOT / "registration" / "studies" / "engine.py")
+    parts = {p for name in imports for p in name.split(".")}
+    assert not parts & {"pairs", "sequences", "schema", "datasets", "baselines"}, imports
+
+
+def _crash_on_two(spec: dict) -> dict:
+    if spec["run_id"] == "2":
+        os._exit(3)  # a library that kills its process
+    return {"run_id": spec["run_id"], "spec_hash": spec["spec_hash"], "order": spec["order"], "status": "ok"}
+
+
+def test_a_run_that_kills_its_worker_is_recorded_as_crashed():
+    specs = [{"run_id": str(i), "spec_hash": spec_hash(i), "order": [i]} for i in range(3)]
+    rows = []
+    execute_all(specs, _crash_on_two, rows.append, workers=2, progress=False)
+    by_id = {r["run_id"]: r for r in rows}
+    assert sorted(by_id) == ["0", "1", "2"] and len(rows) == 3
+    assert by_id["2"]["status"] == "crashed" and by_id["0"]["status"] == by_id["1"]["status"] == "ok"

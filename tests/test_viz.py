@@ -139,9 +139,9 @@ def test_rerun_2d_recording_reads_back(tmp_path):
     rec = Recording(path)
     check_recording(rec, result)
     # the loop does not pass the centroids yet: they were recovered, and match the ones it used
-    icp = ICP(cfg)
-    np.testing.assert_allclose(insp._cs, icp._prepare(reg.Cloud(src), "source").centroid, atol=1e-9)
-    np.testing.assert_allclose(insp._ct, icp._prepare(reg.Cloud(tgt), "target").centroid, atol=0)
+    frame = ICP(cfg).prepare(reg.Cloud(src), reg.Cloud(tgt)).frame
+    np.testing.assert_allclose(insp._cs, frame.source_centroid, atol=1e-9)
+    np.testing.assert_allclose(insp._ct, frame.target_centroid, atol=0)
     # clouds are drawn in the target frame: the target as given, the last source on top of it
     _, drawn_tgt = positions(rec, ri.ENTITY_TARGET, "iteration")
     np.testing.assert_allclose(drawn_tgt, tgt, atol=1e-5)
@@ -158,8 +158,8 @@ def test_rerun_3d_recording_with_centroids_from_on_level(tmp_path, data_dir):
     d = data_dir / "lidar-pair"
     src, tgt = load_cloud(d / "source.ply"), load_cloud(d / "target.ply")
     cfg = resolve_config(config="point_to_plane")
-    prep = ICP(cfg)
-    cs, ct = prep._prepare(src, "source").centroid, prep._prepare(tgt, "target").centroid
+    frame = ICP(cfg).prepare(src, tgt).frame
+    cs, ct = frame.source_centroid, frame.target_centroid
     path = tmp_path / "run3d.rrd"
     insp = ri.RerunInspector(path, origin="target_centroid")
     result = ICP(cfg, inspector=WithCentroids(insp, cs, ct)).register(src, tgt)
@@ -186,8 +186,8 @@ def test_centroids_read_from_the_iteration_state(tmp_path):
     tgt = room_2d(0.04) + [3.0, -1.0]
     src = lie.transform_points(lie.from_xytheta(0.1, 0.2, np.radians(-3.0)), tgt)
     cfg = resolve_config(variant="point_to_point")
-    prep = ICP(cfg)
-    cs, ct = prep._prepare(reg.Cloud(src), "source").centroid, prep._prepare(reg.Cloud(tgt), "target").centroid
+    frame = ICP(cfg).prepare(reg.Cloud(src), reg.Cloud(tgt)).frame
+    cs, ct = frame.source_centroid, frame.target_centroid
 
     class StateWithCentroids(WithCentroids):
         def on_level(self, level, source, target, **_loop_centroids):
@@ -293,7 +293,7 @@ def test_plot_from_the_cli_json(tmp_path):
 def test_study_recording_has_a_pair_per_run(tmp_path):
     """`registration study --rerun`: our methods' runs of a reduced study, one recording, a pair each."""
     from registration.studies import load_study
-    from registration.studies.harness import expand_runs
+    from registration.studies.pairs import expand_runs
     from registration.studies.record import record_study
 
     study_yaml = Path(__file__).parents[1] / "registration" / "resources" / "studies" / "aces_2d.yaml"

@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from registration.weighting import KERNEL_TUNING, kernel_weights, mad_scale, normal_gate, trim
+from registration.weighting import KERNELS as KERNEL_REGISTRY
+from registration.weighting import kernel_weights, mad_scale, normal_gate, trim
 
-KERNELS = ["huber", "cauchy", "geman_mcclure", "tukey", "welsch"]
+KERNELS = [k for k in KERNEL_REGISTRY.names() if k != "none"]
 
 # rho(r) from the table in registration/weighting/kernels.py; the IRLS weight is w = rho'(r) / r
 RHO = {
@@ -109,7 +110,7 @@ def test_mad_scale_recovers_gaussian_sigma(kernel):
     rng = np.random.default_rng(11)
     sigma = 0.037
     r = rng.normal(0.0, sigma, 100_000)
-    assert mad_scale(r, kernel) == pytest.approx(KERNEL_TUNING[kernel] * sigma, rel=0.02)
+    assert mad_scale(r, kernel) == pytest.approx(KERNEL_REGISTRY.get(kernel).tuning * sigma, rel=0.02)
 
 
 def test_mad_scale_exact_small_case():

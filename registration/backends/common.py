@@ -2,40 +2,46 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from ..types import RegistrationError
 
+# options a library backend cannot honour, with their neutral value
+_NEUTRAL = (
+    ("mutual", False),
+    ("normal_gate_deg", None),
+    ("trim_ratio", 1.0),
+    ("tikhonov", 0.0),
+    ("correspondence", "kdtree"),
+)
 
-def check_options(cfg, dim: int, backend: str, kernels: tuple[str, ...], why: str = "") -> None:
-    """Raise ``RegistrationError`` for an option ``backend`` cannot honour.
+
+def check_options(backend: Any, cfg: Any, dim: int, kernels: tuple[str, ...], why: str = "") -> None:
+    """Raise ``RegistrationError`` for an option a library backend cannot honour.
 
     Parameters
     ----------
+    backend : Backend
+        The backend (its ``name``, ``dims`` and ``variants``).
     cfg : ICPConfig
         The run's configuration.
     dim : int
         Dimension of the clouds.
-    backend : str
-        Backend name, for the message.
     kernels : tuple of str
         Kernels the backend supports for ``cfg.variant`` (``"none"`` is always accepted).
     why : str
         Why other kernels are unsupported, appended to the message.
     """
-    where = f"backend={backend!r}"
-    if dim != 3:
-        raise RegistrationError(f"{where} registers 3D clouds only; use backend='native' for {dim}D data")
-    if cfg.variant not in ("point_to_point", "point_to_plane", "gicp"):
+    where = f"backend={backend.name!r}"
+    if dim not in backend.dims:
+        dims = "/".join(f"{d}D" for d in backend.dims)
+        raise RegistrationError(f"{where} registers {dims} clouds only; use backend='native' for {dim}D data")
+    if cfg.variant not in backend.variants:
         raise RegistrationError(f"{where} does not support variant={cfg.variant!r}")
-    neutral = (
-        ("mutual", cfg.mutual, False),
-        ("normal_gate_deg", cfg.normal_gate_deg, None),
-        ("trim_ratio", cfg.trim_ratio, 1.0),
-        ("tikhonov", cfg.tikhonov, 0.0),
-        ("correspondence", cfg.correspondence, "kdtree"),
-    )
-    for option, value, off in neutral:
+    for option, off in _NEUTRAL:
+        value = getattr(cfg, option)
         if value != off:
             raise RegistrationError(
                 f"{where} does not support {option}={value!r}; set {option}={off!r} or use backend='native'"
@@ -45,6 +51,13 @@ def check_options(cfg, dim: int, backend: str, kernels: tuple[str, ...], why: st
             f"{where} does not support kernel={cfg.kernel!r} with variant={cfg.variant!r} "
             f"(supported: {', '.join(('none', *kernels))}){why}; use backend='native' for it"
         )
+
+
+def library_kernels(library: str) -> tuple[str, ...]:
+    """The registered kernels ``library`` implements (``Kernel.libraries``), in listing order."""
+    from ..weighting import KERNELS
+
+    return tuple(k.name for k in KERNELS.entries() if library in k.libraries)
 
 
 def finite_gate(dmax: float | None, src_pts: np.ndarray, tgt_pts: np.ndarray, T: np.ndarray) -> float:

@@ -64,26 +64,28 @@ from __future__ import annotations
 import os
 
 import numpy as np
-import open3d as o3d
 
-from ..config.schema import kernel_scale_floor
 from ..correspondences.kdtree import KDTreeMatcher
 from ..icp import criteria
-from ..icp.loop import LevelOutcome
-from ..types import RegistrationError
-from ..weighting import mad_scale
-from .common import check_options, finite_gate
+from ..weighting import KERNELS, kernel_scale_floor, mad_scale
+from . import BACKENDS
+from .base import LevelBackend, LevelClouds, LevelOutcome, RunContext
+from .common import check_options, finite_gate, library_kernels
 
-__all__ = ["run_level"]
+__all__ = ["Open3DBackend"]
 
-_reg = o3d.pipelines.registration
-_V3 = o3d.utility.Vector3dVector
-_KERNELS = {"huber": _reg.HuberLoss, "cauchy": _reg.CauchyLoss, "tukey": _reg.TukeyLoss, "geman_mcclure": _reg.GMLoss}
-NAME = "open3d"
 _SCALE_SAMPLE = 2000
 
 
-def _set_threads(threads: int | None) -> None:
+def _o3d():
+    import open3d  # imported on first use: the registry lists this backend without loading Open3D
+
+    return open3d
+
+
+def set_threads(threads: int | None) -> None:
+    """Open3D's process-wide thread count (None: all cores; Open3D ignores ``OMP_NUM_THREADS``)."""
+    o3d = _o3d()
     n = int(threads or os.cpu_count() or 1)
     if hasattr(o3d.utility, "set_max_threads") and o3d.utility.get_max_threads() != n:
         o3d.utility.set_max_threads(n)
@@ -91,7 +93,7 @@ def _set_threads(threads: int | None) -> None:
 
 def _vec3(a: np.ndarray):
     # Open3D needs a writeable, C-contiguous float64 buffer; Cloud arrays are read-only: one copy
-    return _V3(np.array(a, dtype=np.float64, order="C"))
+    return _o3d().utility.Vector3dVector(np.array(a, dtype=np.float64, order="C"))
 
 
 def plane_normals(C: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, float] | None:
@@ -127,13 +129,14 @@ def _attach_covariances(source, target, src_o3d, tgt_o3d) -> float:
     """Hand both clouds' covariances to Open3D; returns the epsilon for its GICP estimator.
 
     As normals (cheap, exact) when both are plane-regularised with the same ``eps``, else as
-    ``PointCloud.covariances`` (exact, ~1 us per matrix).
+    ``PointCloud.covariances`` (exact, but converted matrix by matrix).
     """
+    o3d = _o3d()
     fs = plane_normals(np.asarray(source.covariances))
     ft = plane_normals(np.asarray(target.covariances)) if fs is not None else None
     if fs is not None and ft is not None and abs(fs[1] - ft[1]) <= 1e-12:
-        src_o3d.normals = _V3(fs[0])
-        tgt_o3d.normals = _V3(ft[0])
+        src_o3d.normals = o3d.utility.Vector3dVector(fs[0])
+        tgt_o3d.normals = o3d.utility.Vector3dVector(ft[0])
         return fs[1]
     m3 = o3d.utility.Matrix3dVector
     src_o3d.covariances = m3(np.array(source.covariances, dtype=np.float64, order="C"))
@@ -141,7 +144,7 @@ def _attach_covariances(source, target, src_o3d, tgt_o3d) -> float:
     return 1e-3
 
 
-def _initial_scale(cfg, source, target, T: np.ndarray, dmax: float, voxel: float | None = None) -> float:
+def initial_scale(cfg, source, target, T: np.ndarray, dmax: float, voxel: float | None = None) -> float:
     """MAD kernel scale of the point-to-plane residuals of the nearest neighbours at pose ``T``.
 
     From at most ``_SCALE_SAMPLE`` source points (an even stride): the median of a few thousand
@@ -156,70 +159,85 @@ def _initial_scale(cfg, source, target, T: np.ndarray, dmax: float, voxel: float
     return mad_scale(r, cfg.kernel, kernel_scale_floor(cfg, voxel)[1])
 
 
-def run_level(icp, level_index: int, level, source, target, T: np.ndarray) -> LevelOutcome:
-    """Run one pyramid level with Open3D's legacy ICP.
+def _loss(cfg, scale: float):
+    """Open3D's legacy robust kernel for our kernel at scale ``c`` (``Kernel.libraries["open3d"]``)."""
+    spec = KERNELS.get(cfg.kernel).libraries["open3d"]
+    return getattr(_o3d().pipelines.registration, spec.loss)(spec.parameter(scale))
 
-    Parameters
-    ----------
-    icp : ICP
-        The calling registration (its ``cfg``).
-    level_index : int
-        Index of the level (0 = coarsest); unused.
-    level : Level
-        The level's ``max_correspondence_distance`` and ``max_iterations``.
-    source, target : Cloud
-        The level's prepared, centred 3D clouds (target normals for point-to-plane, covariances
-        of both for GICP).
-    T : (4, 4) array
-        Centred initial pose.
 
-    Returns
-    -------
-    LevelOutcome
-        Final centred pose, ``stop_reason`` ``"step_size"`` / ``"backend"`` / ``"backend_nan"``,
-        ``iterations=-1``, no per-iteration records, and Open3D's final correspondences.
+class Open3DBackend(LevelBackend):
+    """One pyramid level at a time by Open3D's legacy ``registration_icp`` / ``registration_generalized_icp``."""
 
-    Raises
-    ------
-    RegistrationError
-        For an option Open3D does not support, or when Open3D fails.
-    """
-    cfg = icp.cfg
-    variant = cfg.variant
-    kernels = tuple(_KERNELS) if variant == "point_to_plane" else ()
-    check_options(cfg, source.dim, NAME, kernels)
-    _set_threads(cfg.threads)
-    T = np.asarray(T, dtype=np.float64)
-    dmax = finite_gate(level.max_correspondence_distance, source.points, target.points, T)
-    crit = _reg.ICPConvergenceCriteria(
-        relative_fitness=cfg.cost_tolerance, relative_rmse=cfg.cost_tolerance, max_iteration=level.max_iterations
-    )
-    src = o3d.geometry.PointCloud(_vec3(source.points))
-    tgt = o3d.geometry.PointCloud(_vec3(target.points))
-    try:
-        if variant == "point_to_point":
-            est = _reg.TransformationEstimationPointToPoint(False)
-            res = _reg.registration_icp(src, tgt, dmax, T, est, crit)
-        elif variant == "point_to_plane":
-            tgt.normals = _vec3(target.normals)
-            if cfg.kernel == "none":
-                est = _reg.TransformationEstimationPointToPlane()
+    name = "open3d"
+    description = "Open3D's legacy pipeline (registration_icp, registration_generalized_icp), level by level"
+    order = 1
+    dims = (3,)
+    variants = ("point_to_point", "point_to_plane", "gicp")
+    recommended = {
+        "point_to_point": {"kernel": "none", "max_correspondence_distance": 0.5},
+        "point_to_plane": {"kernel": "huber", "max_correspondence_distance": 1.0},
+        "gicp": {"kernel": "none", "max_correspondence_distance": 1.0},
+    }
+
+    def check(self, cfg, dim: int) -> None:
+        kernels = library_kernels("open3d") if cfg.variant == "point_to_plane" else ()
+        check_options(self, cfg, dim, kernels)
+
+    def run_level(self, lc: LevelClouds, T: np.ndarray, ctx: RunContext, first_iteration: int) -> LevelOutcome:
+        """Run one pyramid level with Open3D's legacy ICP.
+
+        Returns
+        -------
+        LevelOutcome
+            Final centred pose, ``stop_reason`` ``STEP_SIZE`` / ``BACKEND`` / ``BACKEND_NAN`` /
+            ``TOO_FEW``, ``iterations=-1``, no per-iteration records, and Open3D's final
+            correspondences.
+
+        Raises
+        ------
+        RegistrationError
+            When Open3D fails.
+        """
+        from ..types import RegistrationError
+
+        reg = _o3d().pipelines.registration
+        cfg, source, target, level = ctx.cfg, lc.source, lc.target, lc.level
+        variant = cfg.variant
+        set_threads(cfg.threads)
+        T = np.asarray(T, dtype=np.float64)
+        dmax = finite_gate(level.max_correspondence_distance, source.points, target.points, T)
+        crit = reg.ICPConvergenceCriteria(
+            relative_fitness=cfg.cost_tolerance, relative_rmse=cfg.cost_tolerance, max_iteration=level.max_iterations
+        )
+        src = _o3d().geometry.PointCloud(_vec3(source.points))
+        tgt = _o3d().geometry.PointCloud(_vec3(target.points))
+        try:
+            if variant == "point_to_point":
+                est = reg.TransformationEstimationPointToPoint(False)
+                res = reg.registration_icp(src, tgt, dmax, T, est, crit)
+            elif variant == "point_to_plane":
+                tgt.normals = _vec3(target.normals)
+                if cfg.kernel == "none":
+                    est = reg.TransformationEstimationPointToPlane()
+                else:
+                    c = cfg.kernel_scale
+                    if c is None:
+                        c = initial_scale(cfg, source, target, T, dmax, level.voxel_size)
+                    est = reg.TransformationEstimationPointToPlane(_loss(cfg, c))
+                res = reg.registration_icp(src, tgt, dmax, T, est, crit)
             else:
-                c = cfg.kernel_scale
-                if c is None:
-                    c = _initial_scale(cfg, source, target, T, dmax, level.voxel_size)
-                k = c * c if cfg.kernel == "geman_mcclure" else c
-                est = _reg.TransformationEstimationPointToPlane(_KERNELS[cfg.kernel](k))
-            res = _reg.registration_icp(src, tgt, dmax, T, est, crit)
-        else:
-            est = _reg.TransformationEstimationForGeneralizedICP(_attach_covariances(source, target, src, tgt))
-            res = _reg.registration_generalized_icp(src, tgt, dmax, T, est, crit)
-    except RuntimeError as exc:
-        raise RegistrationError(f"Open3D {variant} failed: {exc}") from None
+                est = reg.TransformationEstimationForGeneralizedICP(_attach_covariances(source, target, src, tgt))
+                res = reg.registration_generalized_icp(src, tgt, dmax, T, est, crit)
+        except RuntimeError as exc:
+            raise RegistrationError(f"Open3D {variant} failed: {exc}") from None
+        return _outcome(res, T, est, src, tgt, cfg)
 
+
+def _outcome(res, T: np.ndarray, est, src, tgt, cfg) -> LevelOutcome:
+    """Our outcome of Open3D's result: pose, pairs, and the fixed-point test (see the module docstring)."""
     T_new = np.asarray(res.transformation)
     if not np.all(np.isfinite(T_new)):
-        return LevelOutcome(T, "backend_nan", [], -1, None)
+        return LevelOutcome(T, criteria.BACKEND_NAN, [], -1, None)
     cs = np.asarray(res.correspondence_set).reshape(-1, 2)
     order = np.argsort(cs[:, 0], kind="stable")
     sel = cs[order, 0].astype(np.intp)
@@ -228,13 +246,15 @@ def run_level(icp, level_index: int, level, source, target, T: np.ndarray) -> Le
     if sel.size < 6:
         return LevelOutcome(T_new, criteria.TOO_FEW, [], -1, (sel, tidx))
     # fixed-point test: the step one more Open3D iteration would take from the returned pose
-    if variant == "gicp":
+    if cfg.variant == "gicp":
         # our diagnostics build this very Gauss-Newton system (our GICP solver, same covariances, no
-        # kernel) at the final pose with these pairs: they take the step, instead of building it twice
-        # (1.5 ms at 6k pairs). Only the last level's stop reason is reported, so earlier levels skip it.
-        return LevelOutcome(T_new, "backend", [], -1, (sel, tidx), fixed_point_test=True)
-    else:
-        moved = o3d.geometry.PointCloud(src)
-        moved.transform(T_new)
-        dT = np.asarray(est.compute_transformation(moved, tgt, res.correspondence_set))
+        # kernel) at the final pose with these pairs: they take the step, instead of building it twice.
+        # Only the last level's stop reason is reported, so earlier levels skip it.
+        return LevelOutcome(T_new, criteria.BACKEND, [], -1, (sel, tidx), fixed_point_test=True)
+    moved = _o3d().geometry.PointCloud(src)
+    moved.transform(T_new)
+    dT = np.asarray(est.compute_transformation(moved, tgt, res.correspondence_set))
     return LevelOutcome(T_new, criteria.fixed_point(dT, cfg), [], -1, (sel, tidx))
+
+
+BACKENDS.register(Open3DBackend())

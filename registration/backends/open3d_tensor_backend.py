@@ -116,33 +116,37 @@ twice, since removed: the level built here is kept in the loop's cache for the d
 
 from __future__ import annotations
 
-import math
 import re
 
 import numpy as np
-import open3d as o3d
 
 from ..icp import criteria
-from ..icp.loop import LevelOutcome
+from ..icp.multiscale import build_levels
 from ..types import IterationRecord, RegistrationError
-from .common import check_options, finite_gate
-from .open3d_backend import _initial_scale, _set_threads
+from ..weighting import KERNELS
+from . import BACKENDS
+from .base import BackendBase, LevelClouds, LevelOutcome, Pyramid, RunContext
+from .common import check_options, finite_gate, library_kernels
+from .open3d_backend import initial_scale, set_threads
 
-__all__ = ["run_pyramid"]
+__all__ = ["Open3DTensorBackend", "robust_kernel"]
 
-NAME = "open3d_tensor"
-_treg = o3d.t.pipelines.registration
-_rk = _treg.robust_kernel
-_M = _rk.RobustKernelMethod
-# shape parameter below -1e7: Open3D's GeneralizedLoss is Barron's alpha -> -inf limit (Welsch)
-_WELSCH_SHAPE = -1e8
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
-_KERNELS = ("huber", "cauchy", "geman_mcclure", "tukey", "welsch")
+
+
+def _o3d():
+    import open3d  # imported on first use: the registry lists this backend without loading Open3D
+
+    return open3d
+
+
+def _treg():
+    return _o3d().t.pipelines.registration
 
 
 def _tensor(a: np.ndarray):
     """A float64 Open3D tensor holding a copy of ``a`` (our Cloud arrays are read-only)."""
-    return o3d.core.Tensor(np.array(a, dtype=np.float64, order="C"))
+    return _o3d().core.Tensor(np.array(a, dtype=np.float64, order="C"))
 
 
 def robust_kernel(kernel: str, scale: float):
@@ -151,32 +155,28 @@ def robust_kernel(kernel: str, scale: float):
     Parameters
     ----------
     kernel : str
-        ``huber``, ``cauchy``, ``geman_mcclure``, ``tukey`` or ``welsch``.
+        A registered kernel with an ``open3d_tensor`` loss (``Kernel.libraries``).
     scale : float
         Our kernel scale ``c`` (point-to-plane residual units, metres), > 0.
 
     Returns
     -------
     open3d.t.pipelines.registration.robust_kernel.RobustKernel
-        ``HuberLoss(c)``, ``CauchyLoss(c)``, ``TukeyLoss(c)``, ``GMLoss(c^2)`` or
-        ``GeneralizedLoss(c / sqrt 2, shape=-1e8)`` (Welsch).
+        e.g. ``HuberLoss(c)``, ``GMLoss(c^2)``, ``GeneralizedLoss(c / sqrt 2, shape=-1e8)`` (Welsch).
 
     Raises
     ------
     RegistrationError
         For a kernel without an Open3D counterpart.
     """
-    if kernel == "huber":
-        return _rk.RobustKernel(_M.HuberLoss, scale)
-    if kernel == "cauchy":
-        return _rk.RobustKernel(_M.CauchyLoss, scale)
-    if kernel == "tukey":
-        return _rk.RobustKernel(_M.TukeyLoss, scale)
-    if kernel == "geman_mcclure":
-        return _rk.RobustKernel(_M.GMLoss, scale * scale)
-    if kernel == "welsch":
-        return _rk.RobustKernel(_M.GeneralizedLoss, scale / math.sqrt(2.0), _WELSCH_SHAPE)
-    raise RegistrationError(f"backend={NAME!r} has no Open3D counterpart for kernel={kernel!r}")
+    spec = KERNELS.get(kernel).libraries.get("open3d_tensor")
+    if spec is None:
+        raise RegistrationError(f"backend='open3d_tensor' has no Open3D counterpart for kernel={kernel!r}")
+    rk = _treg().robust_kernel
+    method = getattr(rk.RobustKernelMethod, spec.loss)
+    if spec.shape is None:
+        return rk.RobustKernel(method, spec.parameter(scale))
+    return rk.RobustKernel(method, spec.parameter(scale), spec.shape)
 
 
 def _voxel_sizes(levels) -> list[float]:
@@ -184,14 +184,14 @@ def _voxel_sizes(levels) -> list[float]:
     for i, lv in enumerate(levels):
         if lv.stride != 1:
             raise RegistrationError(
-                f"backend={NAME!r} does not support stride pyramids (level {i} has stride={lv.stride}); "
+                f"backend='open3d_tensor' does not support stride pyramids (level {i} has stride={lv.stride}); "
                 "use voxel sizes, or backend='native'"
             )
     sizes = [-1.0 if lv.voxel_size is None else float(lv.voxel_size) for lv in levels]
     for i in range(1, len(sizes)):
         if not sizes[i] < sizes[i - 1]:
             raise RegistrationError(
-                f"backend={NAME!r} needs strictly decreasing voxel sizes, coarse to fine (Open3D's "
+                "backend='open3d_tensor' needs strictly decreasing voxel sizes, coarse to fine (Open3D's "
                 f"multi_scale_icp); got {[lv.voxel_size for lv in levels]}"
             )
     return sizes[:-1] + [-1.0]
@@ -214,102 +214,118 @@ def _scale_sizes(src, sizes: list[float]) -> list[int]:
     return counts
 
 
-def run_pyramid(icp, levels, source, target, T: np.ndarray, cache: dict | None = None) -> LevelOutcome:
-    """Run every pyramid level with one call of Open3D's tensor ``multi_scale_icp``.
+def _estimator(cfg, finest: LevelClouds, tgt, T: np.ndarray, gate: float):
+    """Open3D's estimator for the variant (normals attached to ``tgt``) and the fixed kernel scale."""
+    treg = _treg()
+    if cfg.variant == "point_to_point":
+        return treg.TransformationEstimationPointToPoint(), None
+    tgt.point.normals = _tensor(_oriented(finest.target.normals, finest.target.points))
+    if cfg.kernel == "none":
+        return treg.TransformationEstimationPointToPlane(), None
+    scale = cfg.kernel_scale
+    if scale is None:
+        scale = initial_scale(cfg, finest.source, finest.target, T, gate)
+        if finest.level.voxel_size is not None:  # capped: see "Kernel scale" in the module docstring
+            scale = min(scale, finest.level.voxel_size / 5.0)
+    return treg.TransformationEstimationPointToPlane(robust_kernel(cfg.kernel, scale)), scale
 
-    Parameters
-    ----------
-    icp : ICP
-        The calling registration (its ``cfg``; its ``_level_clouds`` builds our finest level).
-    levels : list of Level
-        The pyramid, coarsest first (``voxel_size`` in metres or None, ``max_correspondence_distance``
-        in metres or None, ``max_iterations``, ``stride`` which must be 1).
-    source, target : Cloud
-        The prepared, centred full-resolution 3D clouds (no normals needed), in metres.
-    T : (4, 4) array
-        Centred initial pose (``T_target_source`` between the centred frames).
-    cache : dict or None
-        The loop's level cache: our finest level built here is kept for its diagnostics.
 
-    Returns
-    -------
-    LevelOutcome
-        Final centred pose; ``stop_reason`` ``"cost_change"`` / ``"max_iterations"`` /
-        ``"singular_system"`` / ``"too_few_correspondences"`` / ``"backend_nan"``; one
-        ``IterationRecord`` per Open3D iteration (``cost`` NaN for point-to-plane, see the module
-        docstring); the iteration count over all scales; Open3D's final correspondences on our
-        finest level's clouds (None when there is no final pose from Open3D).
+class Open3DTensorBackend(BackendBase):
+    """The whole pyramid in one call of Open3D's tensor ``multi_scale_icp``."""
 
-    Raises
-    ------
-    RegistrationError
-        For an option or a pyramid Open3D cannot run (2D clouds, GICP, stride or non-decreasing
-        voxel sizes, an unsupported kernel or option), or when Open3D fails.
-    """
-    cfg = icp.cfg
-    variant = cfg.variant
-    check_options(cfg, source.dim, NAME, _KERNELS if variant == "point_to_plane" else ())
-    if variant == "gicp":
-        raise RegistrationError(
-            f"backend={NAME!r} does not support variant='gicp': Open3D {o3d.__version__}'s tensor pipeline has no "
-            "generalized-ICP estimator; use backend='open3d', 'small_gicp' or 'native'"
-        )
-    sizes = _voxel_sizes(levels)
-    _set_threads(cfg.threads)
-    T = np.asarray(T, dtype=np.float64)
-    # our finest level, exactly as the loop's diagnostics will rebuild it
-    src_l, tgt_l = icp._level_clouds(source, target, levels[-1], {} if cache is None else cache)
-    gates = [finite_gate(lv.max_correspondence_distance, src_l.points, tgt_l.points, T) for lv in levels]
-    crit = [
-        _treg.ICPConvergenceCriteria(
-            relative_fitness=cfg.cost_tolerance, relative_rmse=cfg.cost_tolerance, max_iteration=lv.max_iterations
-        )
-        for lv in levels
-    ]
-    src = o3d.t.geometry.PointCloud(_tensor(src_l.points))
-    tgt = o3d.t.geometry.PointCloud(_tensor(tgt_l.points))
-    scale = None
-    if variant == "point_to_point":
-        est = _treg.TransformationEstimationPointToPoint()
-    else:
-        tgt.point.normals = _tensor(_oriented(tgt_l.normals, tgt_l.points))
-        if cfg.kernel == "none":
-            est = _treg.TransformationEstimationPointToPlane()
-        else:
-            scale = cfg.kernel_scale
-            if scale is None:
-                scale = _initial_scale(cfg, src_l, tgt_l, T, gates[-1])
-                if levels[-1].voxel_size is not None:  # capped: see "Kernel scale" in the module docstring
-                    scale = min(scale, levels[-1].voxel_size / 5.0)
-            est = _treg.TransformationEstimationPointToPlane(robust_kernel(cfg.kernel, scale))
+    name = "open3d_tensor"
+    description = "Open3D's tensor pipeline: one multi_scale_icp call runs the whole voxel pyramid"
+    order = 2
+    dims = (3,)
+    variants = ("point_to_point", "point_to_plane")
+    # multi_scale_icp keeps one kernel for the whole pyramid: its MAD scale is estimated once, at the
+    # initial pose, and capped at finest voxel / 5 (module docstring; README "3D")
+    recommended = {
+        "point_to_point": {"kernel": "none", "max_correspondence_distance": 0.5},
+        "point_to_plane": {"kernel": "huber", "max_correspondence_distance": 1.0},
+    }
 
-    log: list[tuple[int, float, float, np.ndarray]] = []
+    def check(self, cfg, dim: int) -> None:
+        if cfg.variant == "gicp" and dim in self.dims:
+            raise RegistrationError(
+                f"backend={self.name!r} does not support variant='gicp': Open3D's tensor pipeline has no "
+                "generalized-ICP estimator; use backend='open3d', 'small_gicp' or 'native'"
+            )
+        kernels = library_kernels("open3d_tensor") if cfg.variant == "point_to_plane" else ()
+        check_options(self, cfg, dim, kernels)
+        _voxel_sizes(build_levels(cfg))
 
-    def record(m) -> None:
-        T_i = np.array(m["transformation"].numpy(), dtype=np.float64)
-        log.append((int(m["scale_index"].item()), float(m["fitness"].item()), float(m["inlier_rmse"].item()), T_i))
+    def run(self, pyramid: Pyramid, T: np.ndarray, ctx: RunContext) -> LevelOutcome:
+        """Run every pyramid level with one call of Open3D's tensor ``multi_scale_icp``.
 
-    singular = False
-    try:
-        res = _treg.multi_scale_icp(
-            src, tgt, o3d.utility.DoubleVector(sizes), crit, o3d.utility.DoubleVector(gates), _tensor(T), est, record
-        )
-    except RuntimeError as exc:
-        msg = _ANSI.sub("", str(exc)).strip()
-        if "Singular 6x6" not in msg:
-            raise RegistrationError(f"Open3D tensor multi_scale_icp ({variant}) failed: {msg}") from None
-        singular = True
+        Open3D gets our finest level's prepared, centred clouds (``pyramid.finest()``, kept for the
+        diagnostics) and builds the coarser scales itself (module docstring).
 
-    records = _records(log, T, _scale_sizes(src, sizes), scale, variant == "point_to_point")
+        Returns
+        -------
+        LevelOutcome
+            Final centred pose; ``stop_reason`` ``COST_CHANGE`` / ``MAX_ITERATIONS`` / ``SINGULAR`` /
+            ``TOO_FEW`` / ``BACKEND_NAN``; one ``IterationRecord`` per Open3D iteration (``cost`` NaN
+            for point-to-plane, see the module docstring); the iteration count over all scales;
+            Open3D's final correspondences on our finest level's clouds (None when there is no final
+            pose from Open3D).
+
+        Raises
+        ------
+        RegistrationError
+            When Open3D fails.
+        """
+        cfg, levels = ctx.cfg, pyramid.levels
+        sizes = _voxel_sizes(levels)
+        set_threads(cfg.threads)
+        T = np.asarray(T, dtype=np.float64)
+        finest = pyramid.finest()  # our finest level, exactly as the diagnostics will use it
+        gates = [finite_gate(lv.max_correspondence_distance, finest.source.points, finest.target.points, T)
+                 for lv in levels]
+        treg = _treg()
+        crit = [
+            treg.ICPConvergenceCriteria(
+                relative_fitness=cfg.cost_tolerance, relative_rmse=cfg.cost_tolerance, max_iteration=lv.max_iterations
+            )
+            for lv in levels
+        ]
+        src = _o3d().t.geometry.PointCloud(_tensor(finest.source.points))
+        tgt = _o3d().t.geometry.PointCloud(_tensor(finest.target.points))
+        est, scale = _estimator(cfg, finest, tgt, T, gates[-1])
+
+        log: list[tuple[int, float, float, np.ndarray]] = []
+
+        def record(m) -> None:
+            T_i = np.array(m["transformation"].numpy(), dtype=np.float64)
+            log.append((int(m["scale_index"].item()), float(m["fitness"].item()), float(m["inlier_rmse"].item()),
+                        T_i))
+
+        res, singular = None, False
+        try:
+            res = treg.multi_scale_icp(src, tgt, _o3d().utility.DoubleVector(sizes), crit,
+                                       _o3d().utility.DoubleVector(gates), _tensor(T), est, record)
+        except RuntimeError as exc:
+            msg = _ANSI.sub("", str(exc)).strip()
+            if "Singular 6x6" not in msg:
+                raise RegistrationError(f"Open3D tensor multi_scale_icp ({cfg.variant}) failed: {msg}") from None
+            singular = True
+        records = _records(log, T, _scale_sizes(src, sizes), scale, cfg.variant == "point_to_point")
+        outcome = _outcome(res, singular, log, records, T, levels)
+        ctx.level_started(finest)  # the inspector sees the finest level (no per-iteration states)
+        return outcome
+
+
+def _outcome(res, singular: bool, log: list, records: list[IterationRecord], T: np.ndarray, levels) -> LevelOutcome:
+    """Our outcome of Open3D's result (see "Stopping and what is reported" in the module docstring)."""
     n_iter = len(log)
     last = log[-1][3] if log else T  # the pose Open3D reached (its result may be replaced, see below)
     if not np.all(np.isfinite(last)):
-        return LevelOutcome(T, "backend_nan", records, n_iter, None)
+        return LevelOutcome(T, criteria.BACKEND_NAN, records, n_iter, None)
     if singular:
         return LevelOutcome(last, criteria.SINGULAR, records, n_iter, None)
     T_new = np.asarray(res.transformation.numpy(), dtype=np.float64)
     if not np.all(np.isfinite(T_new)):
-        return LevelOutcome(T, "backend_nan", records, n_iter, None)
+        return LevelOutcome(T, criteria.BACKEND_NAN, records, n_iter, None)
     if res.fitness <= 0.0:  # no correspondences left: Open3D returns the identity instead of its pose
         return LevelOutcome(last, criteria.TOO_FEW, records, n_iter, None)
     cs = res.correspondence_set.numpy().reshape(-1)
@@ -322,7 +338,7 @@ def run_pyramid(icp, levels, source, target, T: np.ndarray, cache: dict | None =
     elif sum(1 for r in records if r.level == len(levels) - 1) >= levels[-1].max_iterations:
         stop = criteria.MAX_ITERATIONS
     else:  # not an exit of Open3D 0.20's loop; kept so that an unknown one is not called converged
-        stop = "backend"
+        stop = criteria.BACKEND
     return LevelOutcome(T_new, stop, records, n_iter, pairs)
 
 
@@ -339,3 +355,6 @@ def _records(log, T0: np.ndarray, counts: list[int], scale: float | None, exact_
         prev = T_i
         out.append(IterationRecord(lvl, rmse * rmse if exact_cost else nan, round(fit * counts[lvl]), st, sr, scale))
     return out
+
+
+BACKENDS.register(Open3DTensorBackend())

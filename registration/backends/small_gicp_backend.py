@@ -63,86 +63,51 @@ from __future__ import annotations
 import os
 
 import numpy as np
-import small_gicp
 
-from ..config.schema import neighbours
 from ..correspondences.kdtree import KDTreeMatcher
 from ..icp import criteria
-from ..icp.loop import LevelOutcome
-from ..preprocess import plane_covariances
+from ..preprocess import FeatureNeeds, features, neighbours, plane_covariances
 from ..types import Cloud
+from . import BACKENDS
+from .base import GaussNewtonSystem, LevelBackend, LevelClouds, LevelOutcome, PreparedCloud, Role, RunContext
 from .common import check_options, finite_gate
 
-__all__ = ["features", "run_level"]
+__all__ = ["SmallGICPBackend", "our_system"]
 
-NAME = "small_gicp"
 _TYPES = {"point_to_point": "ICP", "point_to_plane": "PLANE_ICP", "gicp": "GICP"}
+
+
+def _sg():
+    import small_gicp  # imported on first use
+
+    return small_gicp
 
 
 def _threads(cfg) -> int:
     return int(cfg.threads or os.cpu_count() or 1)
 
 
-def features(icp, cloud: Cloud, want_normals: bool, want_cov: bool, voxelised: bool, is_target: bool):
-    """Normals / covariances of one level's cloud estimated by small_gicp, and its small_gicp objects.
-
-    Parameters
-    ----------
-    icp : ICP
-        The calling registration (its ``cfg``: ``normal_k``, ``threads``, ``vgicp_resolution``).
-    cloud : Cloud
-        The level's prepared, centred 3D cloud (target or source frame, metres).
-    want_normals, want_cov : bool
-        Whether the variant needs normals (target of point-to-plane) / covariances (GICP).
-    voxelised : bool
-        Whether the cloud was voxel-downsampled (chooses the default neighbourhood size).
-    is_target : bool
-        True for the target: its ``KdTree`` (and VGICP voxel map) are built here.
-
-    Returns
-    -------
-    cloud : Cloud
-        ``cloud`` with the normals ``(N, 3)`` / covariances ``(N, 3, 3)`` read back from small_gicp.
-    handle : dict or None
-        ``{"pc": PointCloud, "tree": KdTree or None, "voxelmap": GaussianVoxelMap or None}`` for
-        ``run_level``; None when our own features are needed (``min_linearity > 0``).
-    """
-    cfg = icp.cfg
-    if cloud.dim != 3 or cfg.min_linearity > 0.0:
-        return icp._features(cloud, want_normals, want_cov, voxelised), None
-    handle = _objects(cloud.points, cfg, neighbours(cfg, 3, voxelised), want_normals, want_cov, is_target)
-    changes = {}
-    if want_normals or want_cov:
-        normals = handle["pc"].normals()[:, :3]
-        if want_cov and cloud.covariances is None:
-            # small_gicp's covariance is V diag(1e-3, 1, 1) V^T, i.e. exactly plane_covariances(normal)
-            # (reading ``covs()`` back would cost a Python list of N arrays)
-            changes["covariances"] = plane_covariances(normals)
-        if want_normals and cloud.normals is None:
-            changes["normals"] = np.ascontiguousarray(normals)
-    return (cloud.with_(**changes) if changes else cloud), handle
-
-
 def _objects(points: np.ndarray, cfg, k: int, want_normals: bool, want_cov: bool, is_target: bool) -> dict:
     """One cloud's small_gicp objects: ``PointCloud`` with its normals / covariances estimated from
     ``k`` neighbours (small_gicp cannot take ours), and for the target its ``KdTree`` and, for
     VGICP, its ``GaussianVoxelMap``."""
+    sg = _sg()
     n = _threads(cfg)
-    pc = small_gicp.PointCloud(points)  # copies into small_gicp's own (N, 4) storage
-    tree = small_gicp.KdTree(pc, n) if (is_target or want_cov) else None
+    pc = sg.PointCloud(points)  # copies into small_gicp's own (N, 4) storage
+    tree = sg.KdTree(pc, n) if (is_target or want_cov) else None
     if want_cov:
-        small_gicp.estimate_normals_covariances(pc, tree, k, n)  # one PCA per point fills both
+        sg.estimate_normals_covariances(pc, tree, k, n)  # one PCA per point fills both
     elif want_normals:
-        small_gicp.estimate_normals(pc, tree, k, n)
+        sg.estimate_normals(pc, tree, k, n)
     voxelmap = None
     if is_target and want_cov and cfg.vgicp_resolution is not None:
-        voxelmap = small_gicp.GaussianVoxelMap(cfg.vgicp_resolution)
+        voxelmap = sg.GaussianVoxelMap(cfg.vgicp_resolution)
         voxelmap.insert(pc)
     return {"pc": pc, "tree": tree if is_target else None, "voxelmap": voxelmap}
 
 
 def _own_handles(cfg, source: Cloud, target: Cloud, level) -> tuple[dict, dict]:
-    """small_gicp objects built here, for levels prepared without ``features`` (min_linearity, strides)."""
+    """small_gicp objects built here, for levels prepared without them (min_linearity, strides)."""
     k = neighbours(cfg, 3, level.voxel_size is not None)
     typ = _TYPES[cfg.variant]
     gicp = typ == "GICP"
@@ -150,84 +115,110 @@ def _own_handles(cfg, source: Cloud, target: Cloud, level) -> tuple[dict, dict]:
             _objects(target.points, cfg, k, typ == "PLANE_ICP", gicp, True))
 
 
-def run_level(icp, level_index: int, level, source, target, T: np.ndarray, handles=None) -> LevelOutcome:
-    """Run one pyramid level with ``small_gicp.align``.
-
-    Parameters
-    ----------
-    icp : ICP
-        The calling registration (its ``cfg``).
-    level_index : int
-        Index of the level (0 = coarsest); unused.
-    level : Level
-        The level's ``max_correspondence_distance`` and ``max_iterations``.
-    source, target : Cloud
-        The level's prepared, centred 3D clouds.
-    T : (4, 4) array
-        Centred initial pose.
-    handles : (dict, dict) or None
-        The source's and target's small_gicp objects from ``features``; None: built here.
-
-    Returns
-    -------
-    LevelOutcome
-        Final centred pose, ``stop_reason`` (see the module docstring), ``iterations`` as run,
-        no per-iteration records, no pairs, the target tree as ``matcher``.
-
-    Raises
-    ------
-    RegistrationError
-        For an option small_gicp does not support.
-    """
-    cfg = icp.cfg
-    check_options(cfg, source.dim, NAME, (), why=": small_gicp.align has no robust kernel")
-    n = _threads(cfg)
-    T = np.asarray(T, dtype=np.float64)
-    typ = _TYPES[cfg.variant]
-    if handles is None or handles[0] is None or handles[1] is None:
-        handles = _own_handles(cfg, source, target, level)
-    hs, ht = handles
-    opts = dict(
-        init_T_target_source=T,
-        max_correspondence_distance=finite_gate(level.max_correspondence_distance, source.points, target.points, T),
-        num_threads=n,
-        max_iterations=level.max_iterations,
-        rotation_epsilon=cfg.rotation_tolerance,
-        translation_epsilon=cfg.translation_tolerance,
-    )
-    if ht.get("voxelmap") is not None:
-        res = small_gicp.align(ht["voxelmap"], hs["pc"], **opts)
-    else:
-        res = small_gicp.align(ht["pc"], hs["pc"], ht["tree"], registration_type=typ, **opts)
-    matcher = KDTreeMatcher.from_small_gicp(ht["tree"], len(target), cfg.threads)
-    T_new = np.asarray(res.T_target_source)
-    n_iter = int(res.iterations) + 1
-    if not np.all(np.isfinite(T_new)):
-        return LevelOutcome(T, "backend_nan", [], n_iter, None, matcher)
+def _stop(res, n_iter: int, max_iterations: int):
+    """Our stop reason for small_gicp's result (see "Stopping" in the module docstring)."""
     if res.num_inliers < 6:
-        stop = criteria.TOO_FEW
-    elif res.converged:
-        stop = criteria.STEP_SIZE
-    elif n_iter >= level.max_iterations:
-        stop = criteria.MAX_ITERATIONS
-    else:
-        stop = criteria.COST_CHANGE
-    system = None
-    if stop == criteria.STEP_SIZE and typ != "PLANE_ICP":
-        system = our_system(np.asarray(res.H), T_new, float(res.error), int(res.num_inliers))
-    return LevelOutcome(T_new, stop, [], n_iter, None, matcher, system=system)
+        return criteria.TOO_FEW
+    if res.converged:
+        return criteria.STEP_SIZE
+    if n_iter >= max_iterations:
+        return criteria.MAX_ITERATIONS
+    return criteria.COST_CHANGE
 
 
-def our_system(H_sg: np.ndarray, T: np.ndarray, error: float, n_inliers: int) -> dict:
+class SmallGICPBackend(LevelBackend):
+    """One pyramid level at a time by ``small_gicp.align``, on small_gicp's own features and trees."""
+
+    name = "small_gicp"
+    description = "small_gicp's align (ICP, PLANE_ICP, GICP; VGICP with vgicp_resolution), level by level"
+    order = 3
+    dims = (3,)
+    variants = tuple(_TYPES)
+    # small_gicp has no robust kernel, so the gate is its only outlier rejection (README, "3D")
+    recommended = {
+        "point_to_point": {"kernel": "none", "max_correspondence_distance": 0.5},
+        "point_to_plane": {"kernel": "none", "max_correspondence_distance": 0.5},
+        "gicp": {"kernel": "none", "max_correspondence_distance": 1.0},
+    }
+
+    def check(self, cfg, dim: int) -> None:
+        check_options(self, cfg, dim, (), why=": small_gicp.align has no robust kernel")
+
+    def prepare(self, cloud: Cloud, role: Role, needs: FeatureNeeds, cfg) -> PreparedCloud:
+        """Normals / covariances of one level's cloud estimated by small_gicp, and its small_gicp objects.
+
+        Returns
+        -------
+        PreparedCloud
+            ``cloud`` with the normals ``(N, 3)`` / covariances ``(N, 3, 3)`` read back from small_gicp,
+            and as handle ``{"pc": PointCloud, "tree": KdTree or None, "voxelmap": GaussianVoxelMap or
+            None}`` (None when our own features are needed: ``min_linearity > 0``, or 2D).
+        """
+        if cloud.dim != 3 or cfg.min_linearity > 0.0:
+            return PreparedCloud(features(cloud, needs, cfg))
+        handle = _objects(cloud.points, cfg, neighbours(cfg, 3, needs.voxelised), needs.normals, needs.covariances,
+                          role == "target")
+        changes = {}
+        if needs.normals or needs.covariances:
+            normals = handle["pc"].normals()[:, :3]
+            if needs.covariances and cloud.covariances is None:
+                # small_gicp's covariance is V diag(1e-3, 1, 1) V^T, i.e. exactly plane_covariances(normal)
+                # (reading ``covs()`` back would cost a Python list of N arrays)
+                changes["covariances"] = plane_covariances(normals)
+            if needs.normals and cloud.normals is None:
+                changes["normals"] = np.ascontiguousarray(normals)
+        return PreparedCloud(cloud.with_(**changes) if changes else cloud, handle)
+
+    def run_level(self, lc: LevelClouds, T: np.ndarray, ctx: RunContext, first_iteration: int) -> LevelOutcome:
+        """Run one pyramid level with ``small_gicp.align``.
+
+        Returns
+        -------
+        LevelOutcome
+            Final centred pose, ``stop_reason`` (see the module docstring), ``iterations`` as run,
+            no per-iteration records, no pairs, the target tree as ``matcher``, and small_gicp's
+            own Gauss-Newton system after a converged ICP / GICP / VGICP run.
+        """
+        cfg, source, target, level = ctx.cfg, lc.source, lc.target, lc.level
+        n = _threads(cfg)
+        T = np.asarray(T, dtype=np.float64)
+        typ = _TYPES[cfg.variant]
+        hs, ht = lc.source_handle, lc.target_handle
+        if hs is None or ht is None:
+            hs, ht = _own_handles(cfg, source, target, level)
+        opts = dict(
+            init_T_target_source=T,
+            max_correspondence_distance=finite_gate(level.max_correspondence_distance, source.points, target.points,
+                                                    T),
+            num_threads=n,
+            max_iterations=level.max_iterations,
+            rotation_epsilon=cfg.rotation_tolerance,
+            translation_epsilon=cfg.translation_tolerance,
+        )
+        if ht.get("voxelmap") is not None:
+            res = _sg().align(ht["voxelmap"], hs["pc"], **opts)
+        else:
+            res = _sg().align(ht["pc"], hs["pc"], ht["tree"], registration_type=typ, **opts)
+        matcher = KDTreeMatcher.from_small_gicp(ht["tree"], len(target), cfg.threads)
+        T_new = np.asarray(res.T_target_source)
+        n_iter = int(res.iterations) + 1
+        if not np.all(np.isfinite(T_new)):
+            return LevelOutcome(T, criteria.BACKEND_NAN, [], n_iter, None, matcher)
+        stop = _stop(res, n_iter, level.max_iterations)
+        system = None
+        if stop == criteria.STEP_SIZE and typ != "PLANE_ICP":
+            system = our_system(np.asarray(res.H), T_new, float(res.error), int(res.num_inliers))
+        return LevelOutcome(T_new, stop, [], n_iter, None, matcher, system=system)
+
+
+def our_system(H_sg: np.ndarray, T: np.ndarray, error: float, n_inliers: int) -> GaussNewtonSystem:
     """small_gicp's final Gauss-Newton system in our coordinates, for ``LevelOutcome.system``.
 
     small_gicp perturbs on the right, ``T exp(delta)`` with ``delta = (omega, v)``; our Hessian is
     for a left perturbation ``exp(xi) T`` with ``xi = (v, omega)``. Since
     ``exp(xi) T = T exp(Ad(T^-1) xi)``, ``delta = P Ad(T^-1) xi`` (``P`` swaps the blocks) and
     ``H_ours = M^T H_sg M`` with ``M = P Ad(T^-1)``. small_gicp's ``error`` is half the sum of
-    squared residuals. Checked on the lidar pair at 0.25 m: ``H`` equals our diagnostics' to 4e-15
-    (ICP) and 7e-7 relative (GICP), ``sqrt(2 error / n_inliers)`` our inlier RMSE to 2e-6, and the
-    inlier counts are equal.
+    squared residuals. (Checked against our own diagnostics in ``tests/test_backends.py``.)
 
     Parameters
     ----------
@@ -243,8 +234,7 @@ def our_system(H_sg: np.ndarray, T: np.ndarray, error: float, n_inliers: int) ->
 
     Returns
     -------
-    dict
-        ``{"H": (6, 6), "sse": float, "n_inliers": int}``.
+    GaussNewtonSystem
     """
     Ti = np.linalg.inv(T)
     R, p = Ti[:3, :3], Ti[:3, 3]
@@ -254,4 +244,7 @@ def our_system(H_sg: np.ndarray, T: np.ndarray, error: float, n_inliers: int) ->
     M[3:, :3] = R  # v_R = R v_L + [p]x R omega_L
     M[3:, 3:] = px @ R
     H = M.T @ H_sg @ M
-    return {"H": 0.5 * (H + H.T), "sse": 2.0 * error, "n_inliers": n_inliers}
+    return GaussNewtonSystem(0.5 * (H + H.T), 2.0 * error, n_inliers)
+
+
+BACKENDS.register(SmallGICPBackend())

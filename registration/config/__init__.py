@@ -1,15 +1,14 @@
 """Configuration: the pydantic schema and the defaults < YAML < overrides resolution."""
 
-from .load import load_config, resolve_config
-from .schema import KERNELS, VARIANT_DEFAULTS, VARIANTS, ICPConfig, PyramidLevel, QualityGates
+from .load import load_config, resolve_config, validation_message
+from .schema import ICPConfig, PyramidLevel, QualityGates, recommended_defaults
 
 __all__ = [
     "ICPConfig",
-    "KERNELS",
     "PyramidLevel",
     "QualityGates",
-    "VARIANTS",
-    "VARIANT_DEFAULTS",
     "load_config",
+    "recommended_defaults",
     "resolve_config",
+    "validation_message",
 ]

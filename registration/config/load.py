@@ -9,9 +9,10 @@ from pydantic import ValidationError
 
 from .. import resources
 from ..types import RegistrationError
-from .schema import BACKEND_DEFAULTS, VARIANT_DEFAULTS, ICPConfig
+from .schema import ICPConfig, recommended_defaults
 
-def _format_validation_error(err: ValidationError, where: str) -> str:
+
+def validation_message(err: ValidationError, where: str) -> str:
     parts = []
     for e in err.errors():
         path = ".".join(str(p) for p in e["loc"]) or "(root)"
@@ -54,7 +55,7 @@ def resolve_config(
     """Build the effective configuration.
 
     Precedence, lowest first: the schema defaults, the recommended defaults of the chosen
-    variant (``VARIANT_DEFAULTS``, or ``BACKEND_DEFAULTS`` for the Open3D / small_gicp backends),
+    variant on the chosen backend (``recommended_defaults``: the backend's, else the variant's),
     the YAML file / config object / dict, then ``overrides``.
     The variant is ``variant`` if given, else the one the config names, else the data's default:
     point-to-line for 2D (``dim=2`` or unknown), point-to-plane for 3D (``dim=3``).
@@ -79,7 +80,7 @@ def resolve_config(
     chosen = variant or overrides.get("variant") or layer.get("variant") or default
     backend = overrides.get("backend") or layer.get("backend") or "native"
     merged: dict = {}
-    merged.update(BACKEND_DEFAULTS.get(backend, {}).get(chosen, VARIANT_DEFAULTS.get(chosen, {})))
+    merged.update(recommended_defaults(backend, chosen))
     merged.update(layer)
     where_over = "options" if not layer else where
     merged.update({k: v for k, v in overrides.items()})
@@ -90,4 +91,4 @@ def resolve_config(
     try:
         return ICPConfig(**merged)
     except ValidationError as exc:
-        raise RegistrationError(_format_validation_error(exc, where_over)) from None
+        raise RegistrationError(validation_message(exc, where_over)) from None

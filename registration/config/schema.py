@@ -1,28 +1,34 @@
 """The configuration schema: one pydantic model, the single source of truth for every option.
 
 Unknown keys are errors (``extra="forbid"``) and every number has its valid range, so a typo in a
-YAML preset fails with the key's path instead of being silently ignored.
+YAML preset fails with the key's path instead of being silently ignored. The allowed variants,
+kernels and backends are the names in their registries (``solvers.VARIANTS``,
+``weighting.KERNELS``, ``backends.BACKENDS``): a new module there is a new allowed value here.
 """
 
 from __future__ import annotations
 
-from typing import Literal
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-Variant = Literal["point_to_point", "point_to_line", "point_to_plane", "gicp"]
-Kernel = Literal["none", "huber", "cauchy", "geman_mcclure", "tukey", "welsch"]
+from ..backends import BACKENDS
+from ..solvers import VARIANTS
+from ..weighting import KERNELS
 
-VARIANTS: tuple[str, ...] = ("point_to_point", "point_to_line", "point_to_plane", "gicp")
-KERNELS: tuple[str, ...] = ("none", "huber", "cauchy", "geman_mcclure", "tukey", "welsch")
+if TYPE_CHECKING:
+    VariantName = str
+    KernelName = str
+    BackendName = str
+else:  # the registries' names, as Literals: pydantic lists them in its errors
+    VariantName = Literal[VARIANTS.names()]
+    KernelName = Literal[KERNELS.names()]
+    BackendName = Literal[BACKENDS.names()]
 
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False)
-
-
-Backend = Literal["native", "open3d", "open3d_tensor", "small_gicp"]
-BACKENDS: tuple[str, ...] = ("native", "open3d", "open3d_tensor", "small_gicp")
 
 
 class PyramidLevel(_Strict):
@@ -59,8 +65,8 @@ class QualityGates(_Strict):
 class ICPConfig(_Strict):
     """Every option of a registration. ``registration variants`` prints this table."""
 
-    variant: Variant = Field("point_to_line", description="Error metric minimised.")
-    backend: Backend = Field(
+    variant: VariantName = Field("point_to_line", description="Error metric minimised.")
+    backend: BackendName = Field(
         "native",
         description="Who runs the iterations: our loop, Open3D (legacy or tensor), or small_gicp (same Result).",
     )
@@ -95,7 +101,7 @@ class ICPConfig(_Strict):
         1.0, gt=0, le=1, description="Trimmed ICP: keep this share of the gated pairs with smallest distance."
     )
     # --- weight
-    kernel: Kernel = Field("none", description="IRLS robust kernel.")
+    kernel: KernelName = Field("none", description="IRLS robust kernel.")
     kernel_scale: float | None = Field(
         None, gt=0, description="Fixed kernel scale (residual units); None re-estimates it by MAD each iteration."
     )
@@ -153,79 +159,17 @@ class ICPConfig(_Strict):
         return self
 
 
-def neighbours(cfg: ICPConfig, dim: int, voxelised: bool) -> int:
-    """The neighbourhood size for normals / covariances: ``cfg.normal_k``, else 7, or 15 for a raw
-    (not voxel-downsampled) 3D cloud.
+def recommended_defaults(backend: str, variant: str) -> Mapping[str, Any]:
+    """The options a user who names only ``variant`` gets on ``backend``.
 
-    Raw 3D scans need more: on a spinning LiDAR at full resolution the 7 nearest neighbours of a
-    point lie on its own scan ring (a line), whose PCA normal is arbitrary; with 7, point-to-plane
-    on the full-resolution lidar pair stopped 0.50 m off, with 10 it ends 1.4 cm off, with 15
-    0.5 cm. After voxel downsampling (0.25 m) 7 neighbours are better: 15 span so large an area
-    that normals blur (single-level GICP from the identity then fails on that pair).
+    The backend's own recommendation for the variant (``Backend.defaults``: libraries lack some of
+    our layers, so theirs differ), else the variant's (``Variant.defaults``); nothing for names that
+    are not registered (the schema then reports them).
     """
-    if cfg.normal_k is not None:
-        return cfg.normal_k
-    return 15 if (dim == 3 and not voxelised) else 7
-
-
-def kernel_scale_floor(cfg: ICPConfig, voxel: float | None) -> tuple[float, float]:
-    """Floors of the MAD kernel scale at a level with voxels of ``voxel`` (m; None: not voxelised).
-
-    Returns ``(start, end)``: the loop's first level anneals its floor from ``start`` to ``end``,
-    halving it every iteration (graduated robustness, as in graduated non-convexity, Yang et al.
-    2020, "GNC for robust spatial perception"); later levels, and the diagnostics, use ``end``.
-    ``end`` is ``cfg.kernel_scale_min`` (default 5 mm); ``start`` is the voxel size when that is
-    larger and ``kernel_scale_min`` was not set (else ``end``: no annealing).
-
-    Why: far from the solution the MAD of the many pairs that already fit (the ground) sets a
-    scale of millimetres, and IRLS then treats every wall still a metre from its place as an
-    outlier and crawls (weights ~ c / |r|, an L1 regime); residuals below the sampling resolution
-    are no evidence of an outlier. Measured with point-to-plane, trimming 0.9 and Huber at 0.25 m
-    voxels on the simulated 64-beam pair (1.0 m / 2 deg initial error): a fixed 5 mm floor took
-    17 iterations (0.4 mm error); a fixed floor of voxel / 5 took 8 but ended less accurate (1.7 mm
-    there, 0.052 deg against 0.030 on the 32-beam test pair); annealing from voxel / 5 took 11,
-    from voxel / 2 10, from the voxel size 7, from twice or four times the voxel 9 and 10, all at
-    0.4 mm. On the real lidar pair: 7 iterations against 8, the same pose to 0.1 mm.
-    """
-    end = 0.005 if cfg.kernel_scale_min is None else cfg.kernel_scale_min
-    if cfg.kernel_scale_min is not None or voxel is None:
-        return end, end
-    return max(end, float(voxel)), end
-
-
-# The recommended configuration of each variant: what a user who names only the variant gets.
-# Measured on the ACES relations (2D) and documented in the README.
-# Backends run only what their library offers (no trimming; Open3D has kernels for
-# point-to-plane only, small_gicp none), so their recommended defaults differ.
-BACKEND_DEFAULTS: dict[str, dict[str, dict]] = {
-    "open3d": {
-        "point_to_point": {"kernel": "none", "max_correspondence_distance": 0.5},
-        "point_to_plane": {"kernel": "huber", "max_correspondence_distance": 1.0},
-        "gicp": {"kernel": "none", "max_correspondence_distance": 1.0},
-    },
-    # the tensor pipeline has the legacy one's kernels (and Welsch) but no GICP: the backend refuses it.
-    # multi_scale_icp keeps one kernel for the whole pyramid: its MAD scale is estimated once, at the
-    # initial pose, and capped at finest voxel / 5 (see open3d_tensor_backend); on the lidar pair's
-    # pyramid from two sets of 12 guesses (0.5 m / 10 deg) 12/12 and 12/12 within 5 cm / 0.5 deg
-    # (no kernel: 11/12 and 12/12).
-    "open3d_tensor": {
-        "point_to_point": {"kernel": "none", "max_correspondence_distance": 0.5},
-        "point_to_plane": {"kernel": "huber", "max_correspondence_distance": 1.0},
-    },
-    # small_gicp has no robust kernel, so the gate is its only outlier rejection. point_to_plane
-    # on the lidar pair's pyramid (1 / 0.5 / 0.25 m) from 12 guesses of 0.5 m / 10 deg: a 1 m gate
-    # ends all 12 at the least-squares optimum 0.9 deg off, 0.5 m all 12 within 1.5 cm / 0.25 deg.
-    "small_gicp": {
-        "point_to_point": {"kernel": "none", "max_correspondence_distance": 0.5},
-        "point_to_plane": {"kernel": "none", "max_correspondence_distance": 0.5},
-        "gicp": {"kernel": "none", "max_correspondence_distance": 1.0},
-    },
-}
-
-VARIANT_DEFAULTS: dict[str, dict] = {
-    "point_to_point": {"kernel": "huber", "trim_ratio": 0.9, "max_correspondence_distance": 0.5},
-    # Cauchy with a MAD scale: 0.030 m / 0.32 deg mean on ACES, vs 0.031 m / 0.33 deg for Huber
-    "point_to_line": {"kernel": "cauchy", "max_correspondence_distance": 0.5},
-    "point_to_plane": {"kernel": "huber", "max_correspondence_distance": 1.0},
-    "gicp": {"kernel": "none", "max_correspondence_distance": 1.0},
-}
+    if backend in BACKENDS:
+        own = BACKENDS.get(backend).defaults(variant)
+        if own is not None:
+            return own
+    if variant in VARIANTS:
+        return VARIANTS.get(variant).defaults
+    return {}

@@ -1,5 +1,13 @@
-"""The ICP loop: associate -> weight -> solve -> check, over coarse-to-fine levels."""
+"""The ICP loop's framework: the driver (``loop.ICP``), stop criteria, pyramid levels and the inspector hooks.
 
-from .loop import ICP
+Nothing is imported here: ``registration.icp.loop`` (the driver) depends on the backends, which
+depend on ``criteria``, ``multiscale`` and ``hooks``.
+"""
 
-__all__ = ["ICP"]
+
+def __getattr__(name: str):
+    if name == "ICP":  # ``from registration.icp import ICP``, without importing the driver eagerly
+        from .loop import ICP
+
+        return ICP
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,32 +1,47 @@
-"""Check: the stopping criteria of the loop (lesson, flowchart step H)."""
+"""Check: the stopping criteria of the loop, shared by our loop and the library backends.
+
+The reasons are ``registration.types.StopReason``; the names below are kept as short aliases.
+"""
 
 from __future__ import annotations
 
 import math
+from typing import Protocol
 
 import numpy as np
 
 from .. import lie
+from ..types import StopReason
 
-STEP_SIZE = "step_size"
-COST_CHANGE = "cost_change"
-CYCLE = "cycle"
-MAX_ITERATIONS = "max_iterations"
-TOO_FEW = "too_few_correspondences"
-SINGULAR = "singular_system"
+STEP_SIZE = StopReason.STEP_SIZE
+COST_CHANGE = StopReason.COST_CHANGE
+CYCLE = StopReason.CYCLE
+MAX_ITERATIONS = StopReason.MAX_ITERATIONS
+TOO_FEW = StopReason.TOO_FEW
+SINGULAR = StopReason.SINGULAR
+BACKEND = StopReason.BACKEND
+BACKEND_NAN = StopReason.BACKEND_NAN
 CONVERGED_REASONS = (STEP_SIZE, COST_CHANGE, CYCLE)
 
 
+class Tolerances(Protocol):
+    """The options the criteria read (``ICPConfig`` has them)."""
+
+    translation_tolerance: float
+    rotation_tolerance: float
+    cost_tolerance: float
+
+
 def step_sizes(dT: np.ndarray) -> tuple[float, float]:
-    """Translation norm (m) and rotation angle (rad) of an increment."""
+    """Translation norm (m) and rotation angle (rad) of an increment ``(d+1, d+1)``."""
     if dT.shape[0] == 3:
         return math.hypot(dT[0, 2], dT[1, 2]), abs(math.atan2(dT[1, 0], dT[0, 0]))
     return math.sqrt(dT[0, 3] ** 2 + dT[1, 3] ** 2 + dT[2, 3] ** 2), lie.rotation_angle(dT)
 
 
 def check(
-    dT: np.ndarray, prev_dT: np.ndarray | None, cost: float, prev_cost: float, cfg
-) -> tuple[str | None, float, float]:
+    dT: np.ndarray, prev_dT: np.ndarray | None, cost: float, prev_cost: float, cfg: Tolerances
+) -> tuple[StopReason | None, float, float]:
     """The reason to stop after this iteration (or None to go on), and the step's sizes.
 
     Step size: both the translation and the rotation of the increment are below their
@@ -47,13 +62,13 @@ def check(
     return None, step_t, step_r
 
 
-def fixed_point(dT: np.ndarray | None, cfg) -> str:
-    """``"step_size"`` when the increment ``dT`` one more iteration would apply is below the
-    tolerances (the pose is a fixed point of the iteration), else ``"backend"`` (not converged).
+def fixed_point(dT: np.ndarray | None, cfg: Tolerances) -> StopReason:
+    """``STEP_SIZE`` when the increment ``dT`` one more iteration would apply is below the
+    tolerances (the pose is a fixed point of the iteration), else ``BACKEND`` (not converged).
 
     Used for backends that report neither an iteration count nor why they stopped (Open3D).
     """
     if dT is None or not np.all(np.isfinite(dT)):
-        return "backend"
+        return BACKEND
     st, sr = step_sizes(dT)
-    return STEP_SIZE if (st <= cfg.translation_tolerance and sr <= cfg.rotation_tolerance) else "backend"
+    return STEP_SIZE if (st <= cfg.translation_tolerance and sr <= cfg.rotation_tolerance) else BACKEND

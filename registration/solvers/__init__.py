@@ -1,18 +1,64 @@
-"""Solve: one module per variant; ``SOLVERS`` maps a variant name to its solver factory."""
+"""Solve: one module per variant, each registering one ``Variant`` in ``VARIANTS``.
 
-from .base import Pairs, Solver
-from .gicp import GICP
-from .point_to_line import PointToLine
-from .point_to_plane import PointToPlane
-from .point_to_point import PointToPoint, procrustes
+A variant is its solver (``residuals`` / ``linearize`` / ``step`` on fixed pairs, see
+``solvers.base``), the dimensions it applies to, what it needs from preparation (target normals,
+covariances of both clouds) and the options a user who names only the variant gets. The
+configuration schema's allowed ``variant`` values, ``registration variants``, the loop's dimension
+check and the backends' option checks all read this registry.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from ..registry import Registry
+from .base import Pairs, Solver, make_pairs, solve_increment
 from .prior import make_prior
 
-SOLVERS = {
-    "point_to_point": PointToPoint,
-    "point_to_line": PointToLine,
-    "point_to_plane": PointToPlane,
-    "gicp": GICP,
-}
+__all__ = ["VARIANTS", "Pairs", "Solver", "Variant", "make_pairs", "make_prior", "solve_increment"]
 
-__all__ = ["GICP", "Pairs", "PointToLine", "PointToPlane", "PointToPoint", "SOLVERS", "Solver",
-           "make_prior", "procrustes"]
+
+@dataclass(frozen=True)
+class Variant:
+    """One ICP variant (an error metric and its solver).
+
+    Attributes
+    ----------
+    name : str
+        The configuration's ``variant`` value.
+    description : str
+        The metric, in one line.
+    solver : callable
+        ``() -> Solver``: a fresh, stateless solver.
+    dims : tuple of int
+        The spatial dimensions (2, 3) the metric applies to.
+    defaults : mapping
+        The recommended options when a user names only this variant (measured: README).
+    reference : str
+        The paper the metric and its solver follow.
+    order : int
+        Listing order.
+    """
+
+    name: str
+    description: str
+    solver: Callable[[], Solver]
+    dims: tuple[int, ...]
+    defaults: Mapping[str, Any] = field(default_factory=dict)
+    reference: str = ""
+    order: int = 100
+
+    @property
+    def needs_normals(self) -> bool:
+        """The target needs normals."""
+        return bool(self.solver().needs_normals)
+
+    @property
+    def needs_covariances(self) -> bool:
+        """Both clouds need per-point covariances."""
+        return bool(self.solver().needs_covariances)
+
+
+VARIANTS: Registry[Variant] = Registry("variant", discover=__name__)

@@ -4,7 +4,8 @@ A solver turns fixed, weighted correspondences into a pose increment. It exposes
 ``residuals`` (for the kernel weights and trimming statistics), ``linearize`` (the Gauss-Newton
 system ``H xi = -g`` of a left increment ``exp(xi) @ T``) and ``step`` (the increment itself).
 Because all solvers share ``linearize``, a prior (Tikhonov) is one thing added to ``H`` and ``g``,
-and covariance and degeneracy read the same ``H`` for every solver.
+and covariance and degeneracy read the same ``H`` for every solver. ``make_pairs`` builds the
+``Pairs`` a solver reads from one association, for our loop and the diagnostics alike.
 """
 
 from __future__ import annotations
@@ -48,6 +49,10 @@ class Solver(Protocol):
     needs_normals: bool
     needs_covariances: bool
 
+    def translation_metric(self, pairs: Pairs) -> np.ndarray | None:
+        """``(K, d, d)`` matrices ``A_j`` of the translation rows of the normal equations,
+        ``sum_j w_j A_j (q_j - R p_j - t) = 0``, or None for the identity (point-to-point)."""
+
     def residuals(self, pairs: Pairs) -> np.ndarray:
         """(K,) residuals of the minimised metric (metres; Mahalanobis norm for GICP)."""
 
@@ -61,11 +66,77 @@ class Solver(Protocol):
         """The increment ``dT`` ((d+1, d+1)) to apply on the left: ``T <- dT @ T``."""
 
 
+def make_pairs(
+    solver: Solver, src, tgt, src_t: np.ndarray, sel: np.ndarray, tidx: np.ndarray, R: np.ndarray,
+    packed: np.ndarray | None = None,
+) -> Pairs:
+    """The solver's pairs from one association.
+
+    Parameters
+    ----------
+    solver : Solver
+        Whose needs (normals, covariances) decide what is gathered.
+    src, tgt : Cloud
+        The level's source and target clouds (centred frames).
+    src_t : (N, d) array
+        Source points transformed by the current pose.
+    sel, tidx : (K,) int arrays
+        Kept source indices and their matched target indices.
+    R : (d, d) array
+        Rotation of the current pose (rotates the source covariances for GICP).
+    packed : (M, 2d) array, optional
+        Target ``[points | normals]`` side by side: one gather for both (point-to-line/plane).
+
+    Returns
+    -------
+    Pairs
+    """
+    if packed is not None:
+        g = packed[tidx]
+        d = src.dim
+        return Pairs(src_t[sel], g[:, :d], g[:, d:], None)
+    info = None
+    if solver.needs_covariances:
+        d = src.dim
+        C = tgt.covariances[tidx] + R @ src.covariances[sel] @ R.T
+        # a tiny ridge keeps user-supplied singular covariances (exact planes) invertible;
+        # our plane-regularised ones (eigenvalues eps, 1, 1) are far from it
+        info = inv_sym(C + 1e-9 * np.eye(d))
+    normals = tgt.normals[tidx] if solver.needs_normals else None
+    return Pairs(src_t[sel], tgt.points[tidx], normals, info)
+
+
+def inv_sym(C: np.ndarray) -> np.ndarray:
+    """Inverses of a stack of symmetric 2x2 or 3x3 matrices ``(K, d, d)`` by the adjugate formula:
+    the same result as ``np.linalg.inv`` for well-conditioned matrices, several times faster."""
+    if C.shape[1] == 2:
+        a, b, c = C[:, 0, 0], C[:, 0, 1], C[:, 1, 1]
+        det = a * c - b * b
+        out = np.empty_like(C)
+        out[:, 0, 0], out[:, 1, 1] = c / det, a / det
+        out[:, 0, 1] = out[:, 1, 0] = -b / det
+        return out
+    a, b, c = C[:, 0, 0], C[:, 0, 1], C[:, 0, 2]
+    e, f, i = C[:, 1, 1], C[:, 1, 2], C[:, 2, 2]
+    A = e * i - f * f
+    B = c * f - b * i
+    Cc = b * f - c * e
+    det = a * A + b * B + c * Cc
+    out = np.empty_like(C)
+    out[:, 0, 0] = A / det
+    out[:, 1, 1] = (a * i - c * c) / det
+    out[:, 2, 2] = (a * e - b * b) / det
+    out[:, 0, 1] = out[:, 1, 0] = B / det
+    out[:, 0, 2] = out[:, 2, 0] = Cc / det
+    out[:, 1, 2] = out[:, 2, 1] = (b * c - a * f) / det
+    return out
+
+
 def rotation_jacobian(src: np.ndarray) -> np.ndarray:
     """Derivative of ``exp(xi) @ s`` with respect to the rotation part of ``xi``, at ``xi = 0``.
 
     Returns ``(K, d, r)``: 2D ``J s = (-s_y, s_x)`` (r = 1); 3D ``-[s]x`` (r = 3), so that
-    ``delta s = v + (d s / d omega) omega`` (lesson, section 4).
+    ``delta s = v + (d s / d omega) omega`` (the first-order term of ``exp(xi) s``).
     """
     if src.shape[1] == 2:
         return np.stack([-src[:, 1], src[:, 0]], axis=1)[:, :, None]

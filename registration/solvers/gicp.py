@@ -1,4 +1,4 @@
-"""Generalized-ICP: ``sum e^T (C_q + R C_p R^T)^-1 e`` with ``e = R p + t - q`` (lesson, section 6).
+"""Generalized-ICP: ``sum e^T (C_q + R C_p R^T)^-1 e`` with ``e = R p + t - q``.
 
 Segal, Haehnel & Thrun, *Generalized-ICP*, RSS 2009. Covariances come from k neighbours and are
 plane-regularised (eigenvalues replaced by (eps, 1, 1) in 3D, (eps, 1) in 2D) in ``preprocess``.
@@ -10,33 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import VARIANTS, Variant
 from .base import Pairs, point_jacobian, solve_increment
-
-
-def inv_sym(C: np.ndarray) -> np.ndarray:
-    """Inverses of a stack of symmetric 2x2 or 3x3 matrices ``(K, d, d)`` by the adjugate formula:
-    the same result as ``np.linalg.inv`` for well-conditioned matrices, several times faster."""
-    if C.shape[1] == 2:
-        a, b, c = C[:, 0, 0], C[:, 0, 1], C[:, 1, 1]
-        det = a * c - b * b
-        out = np.empty_like(C)
-        out[:, 0, 0], out[:, 1, 1] = c / det, a / det
-        out[:, 0, 1] = out[:, 1, 0] = -b / det
-        return out
-    a, b, c = C[:, 0, 0], C[:, 0, 1], C[:, 0, 2]
-    e, f, i = C[:, 1, 1], C[:, 1, 2], C[:, 2, 2]
-    A = e * i - f * f
-    B = c * f - b * i
-    Cc = b * f - c * e
-    det = a * A + b * B + c * Cc
-    out = np.empty_like(C)
-    out[:, 0, 0] = A / det
-    out[:, 1, 1] = (a * i - c * c) / det
-    out[:, 2, 2] = (a * e - b * b) / det
-    out[:, 0, 1] = out[:, 1, 0] = B / det
-    out[:, 0, 2] = out[:, 2, 0] = Cc / det
-    out[:, 1, 2] = out[:, 2, 1] = (b * c - a * f) / det
-    return out
 
 
 class GICP:
@@ -45,6 +20,9 @@ class GICP:
     name = "gicp"
     needs_normals = False
     needs_covariances = True
+
+    def translation_metric(self, pairs: Pairs) -> np.ndarray | None:
+        return pairs.info
 
     def residuals(self, pairs: Pairs) -> np.ndarray:
         e = pairs.src - pairs.tgt
@@ -64,3 +42,14 @@ class GICP:
 
     def step(self, pairs: Pairs, w: np.ndarray, prior, r: np.ndarray | None = None) -> np.ndarray | None:
         return solve_increment(*self.linearize(pairs, w), prior)
+
+
+VARIANTS.register(Variant(
+    name="gicp",
+    description="Generalized-ICP: Mahalanobis distance under both points' plane-regularised covariances",
+    solver=GICP,
+    dims=(2, 3),
+    defaults={"kernel": "none", "max_correspondence_distance": 1.0},
+    reference="Segal, Haehnel & Thrun, Generalized-ICP, RSS 2009",
+    order=4,
+))

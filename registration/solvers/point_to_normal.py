@@ -1,8 +1,8 @@
 """Shared algebra of point-to-line (2D) and point-to-plane (3D): residual along the target normal.
 
-Chen & Medioni, *Object modelling by registration of multiple range images*, IVC 1992; the
-linearisation is the lesson's section 4: ``r = n^T (s - q)``, ``dr/dv = n^T``,
-``dr/d omega = n^T (d s / d omega)`` (2D: ``n^T J s``; 3D: ``(s x n)^T``).
+Chen & Medioni, *Object modelling by registration of multiple range images*, IVC 1992. The
+residual and its linearisation for a left increment ``exp(xi)``: ``r = n^T (s - q)``,
+``dr/dv = n^T``, ``dr/d omega = n^T (d s / d omega)`` (2D: ``n^T J s``; 3D: ``(s x n)^T``).
 """
 
 from __future__ import annotations
@@ -31,13 +31,15 @@ def normal_jacobian(pairs: Pairs) -> np.ndarray:
 
 
 class PointToNormal:
-    """Gauss-Newton on the point-to-line / point-to-plane metric."""
+    """Gauss-Newton on the point-to-line / point-to-plane metric (``PointToLine``, ``PointToPlane``)."""
 
+    name = "point_to_normal"
     needs_normals = True
     needs_covariances = False
 
-    def __init__(self, name: str) -> None:
-        self.name = name
+    def translation_metric(self, pairs: Pairs) -> np.ndarray | None:
+        n = pairs.tgt_normals
+        return n[:, :, None] * n[:, None, :]
 
     def residuals(self, pairs: Pairs) -> np.ndarray:
         return normal_residuals(pairs)

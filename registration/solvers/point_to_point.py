@@ -1,16 +1,17 @@
-"""Point-to-point ICP: weighted Procrustes by SVD (lesson, section 3).
+"""Point-to-point ICP: weighted Procrustes by SVD.
 
 Arun, Huang & Blostein, *Least-squares fitting of two 3-D point sets*, PAMI 1987, with the
 reflection fix of Umeyama, PAMI 1991. In 2D the rotation is the closed-form angle
 ``theta = atan2(h12 - h21, h11 + h22)`` for ``H = sum w p' q'^T``: that maximises
-``tr(R H) = cos(theta) (h11 + h22) + sin(theta) (h12 - h21)``. (The lesson prints
-``atan2(h21 - h12, ...)``, which is the angle of ``R^T``: its sign convention is the other one.)
+``tr(R H) = cos(theta) (h11 + h22) + sin(theta) (h12 - h21)`` (``atan2(h21 - h12, ...)``, which
+some texts print, is the angle of ``R^T``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from . import VARIANTS, Variant
 from .base import Pairs, solve_increment
 
 
@@ -58,6 +59,9 @@ class PointToPoint:
     needs_normals = False
     needs_covariances = False
 
+    def translation_metric(self, pairs: Pairs) -> np.ndarray | None:
+        return None
+
     def residuals(self, pairs: Pairs) -> np.ndarray:
         diff = pairs.src - pairs.tgt
         return np.sqrt(np.einsum("ij,ij->i", diff, diff))
@@ -91,3 +95,14 @@ class PointToPoint:
             return procrustes(pairs.src, pairs.tgt, w)
         # the closed form has no room for a prior: take the Gauss-Newton step of the same cost
         return solve_increment(*self.linearize(pairs, w), prior)
+
+
+VARIANTS.register(Variant(
+    name="point_to_point",
+    description="Euclidean distance between paired points (2D and 3D)",
+    solver=PointToPoint,
+    dims=(2, 3),
+    defaults={"kernel": "huber", "trim_ratio": 0.9, "max_correspondence_distance": 0.5},
+    reference="Arun, Huang & Blostein, PAMI 1987; Umeyama, PAMI 1991; Besl & McKay, PAMI 1992",
+    order=1,
+))

@@ -1,11 +1,101 @@
 """Comparison studies: datasets x methods (ours and peer libraries) x initial perturbations.
 
-``run_study(study_yaml, output_dir)`` runs a study file (``studies/*.yaml``) and writes its report;
-``run_sequence`` does the same for a sequence study (odometry over a log or a folder of clouds).
-See ``registration.studies.harness`` for the file format.
+``run_study(study_yaml, output_dir)`` runs a study file (a path, or the name of a bundled study:
+``registration/resources/studies/<name>.yaml``) and writes its report; ``run_sequence`` does the
+same for a sequence study only (odometry over a log or a folder of clouds).
+
+Modules: ``schema`` (the study file and ``load_study``), ``engine`` (run specs, the resumable
+results file, in-process / process-pool / Dask execution), ``pairs`` (the pairs study),
+``sequences`` (the sequence study), ``datasets``, ``baselines``, ``perturb``, ``report``, ``record``.
 """
 
-from .harness import TIMING_COLUMNS, StudyError, load_study, run_study
-from .sequences import run_sequence
+from __future__ import annotations
+
+from pathlib import Path
+
+from .engine import TIMING_COLUMNS, StudyError
+from .schema import Study, load_study
 
 __all__ = ["TIMING_COLUMNS", "StudyError", "load_study", "run_study", "run_sequence"]
+
+
+def _output(study: Study, output_dir) -> Path:
+    return Path(output_dir) if output_dir is not None else Path("docs") / "studies" / study.name
+
+
+def run_study(study_yaml, output_dir=None, limit: int | None = None, workers: int | None = None,
+              scheduler=None, progress: bool = True):
+    """Run a study (pairs or sequence), resuming from its results file, and write its report.
+
+    Parameters
+    ----------
+    study_yaml : path or str
+        The study file, or the name of a bundled study (``aces_2d``).
+    output_dir : path, optional
+        Where ``runs.jsonl``, the tables, ``summary.md`` and the plots go (default:
+        ``docs/studies/<name>`` under the current directory).
+    limit : int, optional
+        A reduced study: at most ``limit`` pairs per dataset and samples per level (sequence
+        studies: at most ``limit`` frames per sequence).
+    workers : int, optional
+        Local worker processes (default: the CPU count; 1: in this process).
+    scheduler : str, optional
+        Address of a Dask distributed scheduler: run there (``dask.distributed.Client(address)``).
+    progress : bool
+        Show a tqdm progress bar.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per run, sorted; ``df.attrs`` holds ``executed`` (runs run by this call) and
+        ``reused`` (runs found in the results file).
+
+    Notes
+    -----
+    Local workers are started with the ``spawn`` method (Open3D's OpenMP runtime is not fork-safe),
+    which imports the calling script's main module in every worker: a script that calls
+    ``run_study`` with more than one worker needs the usual ``if __name__ == "__main__":`` guard
+    (the ``registration`` command and ``python -m registration`` have it).
+    """
+    study = load_study(study_yaml)
+    if study.kind == "sequence":
+        from .sequences import run_sequences
+
+        return run_sequences(study, _output(study, output_dir), limit=limit, workers=workers, scheduler=scheduler,
+                             progress=progress)
+    from .pairs import run_pairs
+
+    return run_pairs(study, _output(study, output_dir), limit=limit, workers=workers, scheduler=scheduler,
+                     progress=progress)
+
+
+def run_sequence(study_yaml, output_dir=None, limit: int | None = None, workers: int | None = None,
+                 scheduler=None, progress: bool = True):
+    """Run a sequence study, resuming from its results file, and write trajectories and the report.
+
+    Parameters
+    ----------
+    study_yaml : path or str
+        A study file with ``kind: sequence`` (or a bundled study's name).
+    output_dir : path, optional
+        Output folder (default ``docs/studies/<name>``).
+    limit : int, optional
+        At most ``limit`` frames per sequence.
+    workers, scheduler, progress
+        As for ``run_study``: one task per (sequence, method).
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per (sequence, method), sorted, without the poses; ``attrs`` as for ``run_study``.
+
+    Raises
+    ------
+    StudyError
+        For a pairs study.
+    """
+    from .sequences import run_sequences
+
+    study = load_study(study_yaml)
+    return run_sequences(study, _output(study, output_dir), limit=limit, workers=workers, scheduler=scheduler,
+                         progress=progress)

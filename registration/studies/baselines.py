@@ -2,7 +2,7 @@
 
 Every baseline receives the pair's clouds after the study's shared preprocessing (invalid points
 dropped, the dataset's voxel filter applied) and the same initial guess, and returns its
-``T_target_source``; the harness measures the errors exactly as for our methods. 2D scans are lifted
+``T_target_source``; the study measures the errors exactly as for our methods. 2D scans are lifted
 to z = 0 and the estimate projected back to SE(2) (yaw and the in-plane translation; the
 out-of-plane part of the estimate is reported in ``extras["out_of_plane_m"]`` / ``_deg``).
 
@@ -14,7 +14,7 @@ Baselines (``baseline:`` in a study's method)
     ``Registration.align_points_to_map`` (point-to-point, Geman-McClure kernel) with KISS-ICP's
     correspondence distance ``3 sigma`` and kernel scale ``sigma``. ``sigma`` comes from KISS-ICP's own
     threshold estimator (``kiss_icp.threshold``): ``threshold: perturbation`` (default) feeds it the
-    deviation of the initial guess the harness applied, as KISS-ICP feeds it the deviation of its
+    deviation of the initial guess the study applied, as KISS-ICP feeds it the deviation of its
     constant-velocity prediction (the estimator turns it into ``|t| + 2 max_range sin(angle / 2)``
     when above ``min_motion_th``, else keeps ``initial_threshold``); ``threshold: initial`` keeps
     ``initial_threshold`` (a first frame); a number fixes sigma. Options: ``voxel_size`` (default
@@ -53,7 +53,8 @@ from ..preprocess import pca_normals
 from ..types import Cloud, RegistrationError
 
 __all__ = [
-    "BASELINES", "BaselineOutcome", "lift_points", "lift_pose", "orthonormalize", "project_pose", "run_baseline"
+    "BASELINES", "BaselineOutcome", "kiss_config", "lift_points", "lift_pose", "orthonormalize", "project_pose",
+    "run_baseline",
 ]
 
 
@@ -139,7 +140,13 @@ def _finite(T: np.ndarray, who: str) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- KISS-ICP
-def _kiss_config(opts: dict, threads: int):
+def kiss_config(opts: dict, threads: int):
+    """KISS-ICP's ``KISSConfig`` (``load_config(None)``) with a method's options and ``threads``.
+
+    Options: ``max_range``, ``min_range``, ``deskew``, ``voxel_size`` (default ``max_range / 100``),
+    ``max_points_per_voxel``, ``max_num_iterations``, ``convergence_criterion``,
+    ``initial_threshold``, ``min_motion_th`` (the rest are KISS-ICP's defaults).
+    """
     from kiss_icp.config import load_config
 
     cfg = load_config(None)  # KISSConfig() alone leaves voxel_size None and KissICP(...) raises
@@ -166,7 +173,7 @@ def kiss_icp_pair(source: Cloud, target: Cloud, init: np.ndarray, opts: dict, ct
     from kiss_icp.registration import get_registration
     from kiss_icp.threshold import AdaptiveThreshold
 
-    cfg = _kiss_config(opts, ctx.get("threads", 1))
+    cfg = kiss_config(opts, ctx.get("threads", 1))
     local_map = get_voxel_hash_map(cfg)
     local_map.update(lift_points(target.points), np.eye(4))
     mode = opts.get("threshold", "perturbation")

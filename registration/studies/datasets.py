@@ -1,7 +1,8 @@
 """Datasets of a study: scan pairs with ground truth, loaded and preprocessed the same way for every method.
 
-A dataset is a mapping in the study YAML with a ``name``, a ``kind`` and the keys of that kind;
-relative paths are relative to the study file's folder.
+A dataset is a mapping in the study YAML with a ``name``, a ``kind`` and the keys of that kind
+(checked by the models of ``registration.studies.schema``); relative paths are relative to the study
+file's folder.
 
 Kinds of pair datasets
 ----------------------
@@ -59,8 +60,7 @@ from ..io import load_cloud, read_carmen, read_relations, scan_to_cloud
 from ..preprocess import crop_range, drop_invalid, voxel_downsample
 from ..types import Cloud, RegistrationError
 
-__all__ = ["Pair", "PAIR_DATASET_KEYS", "bunny_conf_poses", "check_dataset", "load_pair", "pair_ids", "prepare",
-           "resolve_path"]
+__all__ = ["PAIR_KINDS", "Pair", "bunny_conf_poses", "load_pair", "pair_ids", "prepare", "resolve_path"]
 
 PAIR_KINDS = ("pair", "bunny_conf", "relations", "simulated_pair")
 
@@ -165,31 +165,6 @@ def pair_ids(spec: dict) -> list[str]:
     if kind in PAIR_KINDS:
         return [_scan_name(resolve_path(spec, "source")) + "->" + _scan_name(resolve_path(spec, "target"))]
     raise RegistrationError(f"dataset {spec.get('name')}: unknown kind {kind!r} (one of {', '.join(PAIR_KINDS)})")
-
-
-def check_dataset(spec: dict, kinds: dict[str, set]) -> None:
-    """Raise ``RegistrationError`` for an unknown kind, a missing key or an unknown key of a dataset."""
-    kind = spec.get("kind", "pair")
-    name = spec.get("name")
-    if kind not in kinds:
-        raise RegistrationError(f"dataset {name}: unknown kind {kind!r} (one of {', '.join(kinds)})")
-    required, optional = kinds[kind]
-    missing = [k for k in sorted(required) if k not in spec]
-    if missing:
-        raise RegistrationError(f"dataset {name} ({kind}): missing key(s) {', '.join(missing)}")
-    unknown = set(spec) - required - optional - COMMON_KEYS
-    if unknown:
-        raise RegistrationError(f"dataset {name} ({kind}): unknown key(s) {', '.join(sorted(unknown))}")
-
-
-COMMON_KEYS = {"name", "kind", "init", "voxel_size", "max_range", "levels", "success", "diagnostics", "description",
-               "_base"}
-PAIR_DATASET_KEYS = {  # kind: (required, optional)
-    "pair": ({"source", "target", "truth"}, set()),
-    "bunny_conf": ({"conf", "source", "target"}, set()),
-    "relations": ({"log", "relations"}, {"max_dt", "every"}),
-    "simulated_pair": (set(), {"seed", "beams", "cols", "noise", "motion"}),
-}
 
 
 def _raw_pair(spec: dict, pair_id: str) -> tuple[Cloud, Cloud, np.ndarray, np.ndarray | None, dict]:

@@ -39,14 +39,15 @@ def record_study(study_yaml, rrd_path: str | Path | None, limit: int | None = No
     """
     from ..viz.rerun_inspector import RerunInspector
     from .datasets import load_pair
-    from .harness import expand_runs, initial_guess, load_study, method_for, our_config
+    from .pairs import expand_runs, initial_guess, method_for, our_config
+    from .schema import load_study
 
     study = load_study(study_yaml)
     n = 0
     with RerunInspector(recording_path=rrd_path, spawn=spawn, application_id=f"registration study {study.name}",
                         separate_pairs=separate_pairs) as insp:
         if study.kind == "sequence":
-            from .sequences import _scan_to_scan, ensure_sequence_data, load_sequence
+            from .sequences import ensure_sequence_data, load_sequence, scan_to_scan
 
             for ds0 in study.datasets:
                 ds = ensure_sequence_data(ds0)
@@ -56,7 +57,7 @@ def record_study(study_yaml, rrd_path: str | Path | None, limit: int | None = No
                     rm = method_for(m, ds["name"])
                     if rm is None or "baseline" in rm:
                         continue
-                    _scan_to_scan(seq, rm, init_mode, study.threads, inspector=insp)
+                    scan_to_scan(seq, rm, init_mode, study.threads, inspector=insp)
                     n += len(seq.frames) - 1
             return n
         for spec in expand_runs(study, limit):

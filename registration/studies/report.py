@@ -3,7 +3,7 @@
 Pairs studies (``write_report``)
 --------------------------------
 ``runs.csv`` / ``runs.parquet``
-    Every run (``registration.studies.harness.execute_run`` documents the columns).
+    Every run (``registration.studies.pairs.execute_run`` documents the columns).
 ``summary.md``
     Per method: the success rate per perturbation level (success: translation error < ``t_ok`` and
     rotation error < ``r_ok``, the thresholds of the run's dataset), the 50 / 75 / 95 % quantiles of
@@ -152,56 +152,58 @@ def _colors(n: int):
     return [cmap(i % cmap.N) for i in range(n)]
 
 
-def _plots(df, out: Path) -> list[str]:
+def _cdf_axis(ax, df, lv: str, ci: int, methods: list[str], colors: dict, styles: dict, mixed: bool) -> None:
+    """One panel of the error CDFs: level ``lv``, translation (``ci=0``) or rotation (``ci=1``)."""
+    col, label, thr = (("t_err", "translation error", "t_ok"), ("r_err_deg", "rotation error", "r_ok"))[ci]
+    drawn = False
+    for m in methods:
+        g = df[(df["method"] == m) & (df["level"] == lv)]
+        if g.empty:
+            continue
+        v = _errors_inf(g, col)
+        if mixed:
+            v = v / g[thr].to_numpy(float)
+        v = v[np.argsort(v, kind="stable")]
+        y = np.arange(1, v.size + 1) / v.size
+        fin = np.isfinite(v)
+        if fin.any():
+            ax.step(np.maximum(v[fin], 1e-6), y[fin], where="post", color=colors[m], ls=styles[m], label=m)
+            drawn = True
+    for t in [1.0] if mixed else sorted(set(df.loc[df["level"] == lv, thr])):
+        ax.axvline(t, color="grey", lw=0.8, ls=":")
+    if drawn:
+        ax.set_xscale("log")
+    ax.set_ylim(0, 1.02)
+    unit = (" / " + thr) if mixed else (" (m)" if ci == 0 else " (deg)")
+    ax.set_xlabel(label + unit)
+    ax.set_ylabel("fraction of runs")
+    mag = df[df["level"] == lv][["level_translation", "level_rotation_deg"]].drop_duplicates()
+    what = (f"{mag.iloc[0, 0]:g} m / {mag.iloc[0, 1]:g} deg" if len(mag) == 1
+            else "magnitudes per dataset (summary.md)")
+    ax.set_title(f"level {lv}: {what}", fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+
+
+def _plot_error_cdf(df, path: Path, levels: list[str], methods: list[str], colors: dict, styles: dict) -> None:
+    """Error CDFs per level; with several dataset scales (different thresholds) errors are divided by
+    the run's threshold so that the datasets can share one axis (success: below 1)."""
     plt = _plt()
-    levels, methods = _level_order(df), _method_order(df)
-    colors = dict(zip(methods, _colors(len(methods)), strict=True))
-    styles = {m: ("--" if df.loc[df["method"] == m, "method_kind"].iloc[0] == "baseline" else "-") for m in methods}
-    names = []
-    # error CDFs per level; with several dataset scales (different thresholds) errors are divided by
-    # the run's threshold so that the datasets can share one axis (success: below 1)
     mixed = df.groupby("dataset")[["t_ok", "r_ok"]].first().drop_duplicates().shape[0] > 1
     fig, axes = plt.subplots(len(levels), 2, figsize=(12, 3.4 * len(levels)), squeeze=False, layout="constrained")
     for li, lv in enumerate(levels):
-        for ci, (col, label, thr) in enumerate((("t_err", "translation error", "t_ok"),
-                                                ("r_err_deg", "rotation error", "r_ok"))):
-            ax = axes[li, ci]
-            drawn = False
-            for m in methods:
-                g = df[(df["method"] == m) & (df["level"] == lv)]
-                if g.empty:
-                    continue
-                v = _errors_inf(g, col)
-                if mixed:
-                    v = v / g[thr].to_numpy(float)
-                order = np.argsort(v, kind="stable")
-                v = v[order]
-                y = np.arange(1, v.size + 1) / v.size
-                fin = np.isfinite(v)
-                if fin.any():
-                    ax.step(np.maximum(v[fin], 1e-6), y[fin], where="post", color=colors[m], ls=styles[m], label=m)
-                    drawn = True
-            for t in [1.0] if mixed else sorted(set(df.loc[df["level"] == lv, thr])):
-                ax.axvline(t, color="grey", lw=0.8, ls=":")
-            if drawn:
-                ax.set_xscale("log")
-            ax.set_ylim(0, 1.02)
-            unit = (" / " + thr) if mixed else (" (m)" if ci == 0 else " (deg)")
-            ax.set_xlabel(label + unit)
-            ax.set_ylabel("fraction of runs")
-            mag = df[df["level"] == lv][["level_translation", "level_rotation_deg"]].drop_duplicates()
-            what = (f"{mag.iloc[0, 0]:g} m / {mag.iloc[0, 1]:g} deg" if len(mag) == 1
-                    else "magnitudes per dataset (summary.md)")
-            ax.set_title(f"level {lv}: {what}", fontsize=10)
-            ax.grid(True, which="both", alpha=0.3)
+        for ci in (0, 1):
+            _cdf_axis(axes[li, ci], df, lv, ci, methods, colors, styles, mixed)
     axes[0, 1].legend(fontsize=7, loc="lower right", ncol=2)
     fig.suptitle(f"{df['study'].iloc[0]}: cumulative error distributions (dotted: success thresholds; "
                  "runs that raised never reach 1)")
-    _save(fig, out / "error_cdf.png")
+    _save(fig, path)
     plt.close(fig)
-    names.append("error_cdf.png")
-    # success rate against perturbation
-    success, stats, _ = summary_tables(df)
+
+
+def _plot_success(df, path: Path, success, levels: list[str], methods: list[str], colors: dict,
+                  styles: dict) -> None:
+    """Success rate against the perturbation level, one line per method."""
+    plt = _plt()
     fig, ax = plt.subplots(figsize=(8, 4.5), layout="constrained")
     x = np.arange(len(levels))
     for m in methods:
@@ -216,10 +218,13 @@ def _plots(df, out: Path) -> list[str]:
     ax.set_title(f"{df['study'].iloc[0]}: success rate against the initial perturbation")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, ncol=2, loc="lower left")
-    _save(fig, out / "success_vs_perturbation.png")
+    _save(fig, path)
     plt.close(fig)
-    names.append("success_vs_perturbation.png")
-    # time against accuracy
+
+
+def _plot_time(df, path: Path, success, stats, methods: list[str], colors: dict, styles: dict) -> None:
+    """Median time per run against the median translation error and against the success rate."""
+    plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), layout="constrained")
     drawn = False
     for m in methods:
@@ -227,10 +232,9 @@ def _plots(df, out: Path) -> list[str]:
         if not (np.isfinite(s["median_ms"]) and s["median_ms"] > 0 and np.isfinite(s["t_err_q50"])):
             continue
         drawn = True
-        axes[0].scatter(s["median_ms"], max(s["t_err_q50"], 1e-6), color=colors[m],
-                        marker="s" if styles[m] == "--" else "o", label=m)
-        axes[1].scatter(s["median_ms"], success.loc[m, "all"], color=colors[m],
-                        marker="s" if styles[m] == "--" else "o", label=m)
+        marker = "s" if styles[m] == "--" else "o"
+        axes[0].scatter(s["median_ms"], max(s["t_err_q50"], 1e-6), color=colors[m], marker=marker, label=m)
+        axes[1].scatter(s["median_ms"], success.loc[m, "all"], color=colors[m], marker=marker, label=m)
     if drawn:
         axes[0].set_xscale("log")
         axes[0].set_yscale("log")
@@ -243,10 +247,19 @@ def _plots(df, out: Path) -> list[str]:
         ax.grid(True, which="both", alpha=0.3)
     axes[1].legend(fontsize=7, ncol=2, loc="lower left")
     fig.suptitle(f"{df['study'].iloc[0]}: time against accuracy (squares: baselines)")
-    _save(fig, out / "time_vs_accuracy.png")
+    _save(fig, path)
     plt.close(fig)
-    names.append("time_vs_accuracy.png")
-    return names
+
+
+def _plots(df, out: Path) -> list[str]:
+    levels, methods = _level_order(df), _method_order(df)
+    colors = dict(zip(methods, _colors(len(methods)), strict=True))
+    styles = {m: ("--" if df.loc[df["method"] == m, "method_kind"].iloc[0] == "baseline" else "-") for m in methods}
+    success, stats, _ = summary_tables(df)
+    _plot_error_cdf(df, out / "error_cdf.png", levels, methods, colors, styles)
+    _plot_success(df, out / "success_vs_perturbation.png", success, levels, methods, colors, styles)
+    _plot_time(df, out / "time_vs_accuracy.png", success, stats, methods, colors, styles)
+    return ["error_cdf.png", "success_vs_perturbation.png", "time_vs_accuracy.png"]
 
 
 def write_tables(df, out: Path, stem: str) -> None:

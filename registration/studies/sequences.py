@@ -46,33 +46,26 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .. import lie
 from ..evaluation import pose_error
 from ..icp import ICP
-from ..io import load_cloud, read_carmen, read_relations, save_cloud, scan_to_cloud, write_atomic
+from ..io import cloud_suffixes, load_cloud, read_carmen, read_relations, save_cloud, scan_to_cloud, write_atomic
 from ..types import Cloud, RegistrationError
-from .baselines import _kiss_config, lift_points, lift_pose, orthonormalize, project_pose, run_baseline
+from .baselines import kiss_config, lift_points, lift_pose, orthonormalize, project_pose, run_baseline
 from .datasets import prepare, resolve_path
-from .harness import (
-    StudyError,
-    _hash,
-    load_study,
-    method_for,
-    our_config,
-    resume_and_execute,
-)
+from .engine import StudyError, resume_and_execute, spec_hash
+from .pairs import method_for, our_config
 
-__all__ = ["Sequence", "load_sequence", "run_sequence", "simulate_sequence", "trajectory_metrics",
-           "write_trajectory"]
+if TYPE_CHECKING:
+    from .schema import Study
 
-SEQUENCE_DATASET_KEYS = {  # kind: (required, optional)
-    "carmen": ({"log"}, {"relations", "start", "frames", "step", "rpe_delta"}),
-    "folder": (set(), {"path", "simulate", "frames", "rpe_delta"}),
-}
-CLOUD_SUFFIXES = (".ply", ".pcd", ".bin", ".xyz", ".txt", ".npy", ".las", ".xz", ".gz")
+__all__ = ["Sequence", "ensure_sequence_data", "execute_sequence_run", "expand_sequence_runs", "load_sequence",
+           "run_sequences", "scan_to_scan", "simulate_sequence", "trajectory_metrics", "write_trajectory"]
+
 
 
 @dataclass(frozen=True, eq=False)
@@ -179,9 +172,10 @@ def _sim_folder(spec: dict) -> Path:
 
 def _frame_files(folder: Path) -> list[Path]:
     skip = {"poses.txt", "times.txt"}
+    suffixes = cloud_suffixes()  # every format load_cloud reads as a plain file, wrapped or not
     return sorted(p for p in folder.iterdir()
                   if p.is_file() and p.name not in skip and not p.name.startswith(".")
-                  and any(p.name.endswith(s) for s in CLOUD_SUFFIXES))
+                  and p.name.lower().endswith(suffixes))
 
 
 def ensure_sequence_data(spec: dict) -> dict:
@@ -219,54 +213,61 @@ def _carmen(path: str):
     return read_carmen(path)
 
 
+def _n_frames(spec: dict, limit: int | None) -> int:
+    n = int(spec.get("frames") or 10**9)
+    return n if limit is None else min(n, int(limit))
+
+
+def _load_carmen(spec: dict, limit: int | None) -> Sequence:
+    scans = _carmen(str(resolve_path(spec, "log")))
+    start, step = int(spec.get("start", 0)), int(spec.get("step", 1))
+    sel = scans[start::step][: _n_frames(spec, limit)]
+    if len(sel) < 2:
+        raise StudyError(f"sequence {spec['name']}: fewer than 2 scans")
+    max_range = float(spec.get("max_range", 50.0))
+    frames = [scan_to_cloud(s, max_range=max_range) for s in sel]
+    vox = spec.get("voxel_size")
+    if vox:
+        frames = [prepare(f, vox, None, f"frame {i}") for i, f in enumerate(frames)]
+    odo = _relative_to_first([s.T_world_laser for s in sel])
+    stamps = np.array([s.timestamp for s in sel])
+    rels = []
+    if spec.get("relations"):
+        index = {round(s.timestamp, 6): i for i, s in enumerate(sel)}
+        for r in read_relations(resolve_path(spec, "relations")):
+            i, j = index.get(round(r.t1, 6)), index.get(round(r.t2, 6))
+            if i is not None and j is not None:
+                rels.append((i, j, r.T_t1_t2))
+    return Sequence(spec["name"], frames, stamps, odo, "odometry (log)", odo, rels)
+
+
+def _load_folder(spec: dict, limit: int | None) -> Sequence:
+    folder = Path(spec["path"])
+    files = _frame_files(folder)[: _n_frames(spec, limit)]
+    if len(files) < 2:
+        raise StudyError(f"sequence {spec['name']}: fewer than 2 frames in {folder}")
+    if not (folder / "poses.txt").is_file():
+        raise StudyError(f"sequence {spec['name']}: no poses.txt in {folder} (a reference is needed)")
+    frames = [prepare(load_cloud(f), spec.get("voxel_size"), spec.get("max_range"), f.name) for f in files]
+    rows = np.loadtxt(folder / "poses.txt", ndmin=2)[: len(files)]
+    ref = _relative_to_first([orthonormalize(np.vstack([r.reshape(3, 4), [0, 0, 0, 1]])) for r in rows])
+    if (folder / "times.txt").is_file():
+        stamps = np.loadtxt(folder / "times.txt", ndmin=1)[: len(files)]
+    else:
+        stamps = np.arange(len(files)) / 10.0
+    return Sequence(spec["name"], frames, np.asarray(stamps, float), ref, "ground truth", None, [])
+
+
+_LOADERS = {"carmen": _load_carmen, "folder": _load_folder}
+
+
 @functools.lru_cache(maxsize=8)
 def _load_cached(spec_json: str, limit: int | None) -> Sequence:
     spec = json.loads(spec_json)
     kind = spec.get("kind")
-    n = int(spec.get("frames", 10**9))
-    if limit is not None:
-        n = min(n, int(limit))
-    vox = spec.get("voxel_size")
-    if kind == "carmen":
-        scans = _carmen(str(resolve_path(spec, "log")))
-        start, step = int(spec.get("start", 0)), int(spec.get("step", 1))
-        sel = scans[start::step][:n]
-        if len(sel) < 2:
-            raise StudyError(f"sequence {spec['name']}: fewer than 2 scans")
-        max_range = float(spec.get("max_range", 50.0))
-        frames = [scan_to_cloud(s, max_range=max_range) for s in sel]
-        if vox:
-            frames = [prepare(f, vox, None, f"frame {i}") for i, f in enumerate(frames)]
-        odo = _relative_to_first([s.T_world_laser for s in sel])
-        stamps = np.array([s.timestamp for s in sel])
-        rels = []
-        if spec.get("relations"):
-            index = {round(s.timestamp, 6): i for i, s in enumerate(sel)}
-            for r in read_relations(resolve_path(spec, "relations")):
-                i, j = index.get(round(r.t1, 6)), index.get(round(r.t2, 6))
-                if i is not None and j is not None:
-                    rels.append((i, j, r.T_t1_t2))
-        return Sequence(spec["name"], frames, stamps, odo, "odometry (log)", odo, rels)
-    if kind == "folder":
-        folder = Path(spec["path"])
-        files = _frame_files(folder)[:n]
-        if len(files) < 2:
-            raise StudyError(f"sequence {spec['name']}: fewer than 2 frames in {folder}")
-        frames = [prepare(load_cloud(f), vox, spec.get("max_range"), f.name) for f in files]
-        ref, label = None, "none"
-        if (folder / "poses.txt").is_file():
-            rows = np.loadtxt(folder / "poses.txt", ndmin=2)[: len(files)]
-            ref = [np.vstack([r.reshape(3, 4), [0, 0, 0, 1]]) for r in rows]
-            ref = _relative_to_first([orthonormalize(T) for T in ref])
-            label = "ground truth"
-        if (folder / "times.txt").is_file():
-            stamps = np.loadtxt(folder / "times.txt", ndmin=1)[: len(files)]
-        else:
-            stamps = np.arange(len(files)) / 10.0
-        if ref is None:
-            raise StudyError(f"sequence {spec['name']}: no poses.txt in {folder} (a reference is needed)")
-        return Sequence(spec["name"], frames, np.asarray(stamps, float), ref, label, None, [])
-    raise StudyError(f"sequence {spec.get('name')}: kind must be carmen or folder, not {kind!r}")
+    if kind not in _LOADERS:
+        raise StudyError(f"sequence {spec.get('name')}: kind must be carmen or folder, not {kind!r}")
+    return _LOADERS[kind](spec, limit)
 
 
 def load_sequence(spec: dict, limit: int | None = None) -> Sequence:
@@ -287,7 +288,7 @@ def load_sequence(spec: dict, limit: int | None = None) -> Sequence:
 
 
 # ----------------------------------------------------------------------------- running
-def _scan_to_scan(seq: Sequence, method: dict, init_mode: str, threads: int, inspector=None) -> tuple[list, dict]:
+def scan_to_scan(seq: Sequence, method: dict, init_mode: str, threads: int, inspector=None) -> tuple[list, dict]:
     d = seq.dim
     poses = [np.eye(d + 1)]
     prev = np.eye(d + 1)
@@ -327,7 +328,7 @@ def _kiss_pipeline(seq: Sequence, method: dict, threads: int) -> tuple[list, dic
     from kiss_icp.kiss_icp import KissICP
 
     opts = dict(method.get("options") or {})
-    odom = KissICP(_kiss_config(opts, threads))
+    odom = KissICP(kiss_config(opts, threads))
     poses, tilt_m, tilt_deg = [], 0.0, 0.0
     empty = np.zeros(0)
     for f in seq.frames:
@@ -401,6 +402,23 @@ def trajectory_metrics(
     return {k: float(v) for k, v in out.items()}, aligned.positions_xyz
 
 
+def base_row(spec: dict) -> dict:
+    """A sequence run's row before it runs: identifiers, and every measured column empty."""
+    ds, m = spec["dataset"], spec["method"]
+    return {"run_id": spec["run_id"], "spec_hash": spec["spec_hash"], "study": spec["study"], "sequence": ds["name"],
+            "method": m["name"], "method_kind": "baseline" if "baseline" in m else "ours", "order": spec["order"],
+            "status": "ok", "error": "", "frames": 0, "dim": 0, "fps": float("nan"), "time_s": float("nan"),
+            "n_failed": 0, "median_iterations": float("nan"), "reference": "", "n_relations": 0,
+            "rel_t_err_mean": float("nan"), "rel_r_err_mean": float("nan"), "poses": [], "stamps": []}
+
+
+def crashed_row(spec: dict, why: str) -> dict:
+    """The row of a sequence run that crashed its worker process (``status="crashed"``)."""
+    row = base_row(spec)
+    row.update(status="crashed", error=why)
+    return row
+
+
 def execute_sequence_run(spec: dict) -> dict:
     """Run one method over one sequence; the row carries the poses (for the trajectory files).
 
@@ -416,11 +434,7 @@ def execute_sequence_run(spec: dict) -> dict:
         and ``stamps``.
     """
     ds, m = spec["dataset"], spec["method"]
-    row = {"run_id": spec["run_id"], "spec_hash": spec["spec_hash"], "study": spec["study"], "sequence": ds["name"],
-           "method": m["name"], "method_kind": "baseline" if "baseline" in m else "ours", "order": spec["order"],
-           "status": "ok", "error": "", "frames": 0, "dim": 0, "fps": float("nan"), "time_s": float("nan"),
-           "n_failed": 0, "median_iterations": float("nan"), "reference": "", "n_relations": 0,
-           "rel_t_err_mean": float("nan"), "rel_r_err_mean": float("nan"), "poses": [], "stamps": []}
+    row = base_row(spec)
     try:
         seq = load_sequence(ds, spec.get("limit"))
     except Exception as exc:
@@ -434,7 +448,7 @@ def execute_sequence_run(spec: dict) -> dict:
         if m.get("baseline") == "kiss_icp":
             poses, stats = _kiss_pipeline(seq, m, threads)
         else:
-            poses, stats = _scan_to_scan(seq, m, init_mode, threads)
+            poses, stats = scan_to_scan(seq, m, init_mode, threads)
         row["time_s"] = time.perf_counter() - t0
     except Exception as exc:  # a method that fails is a result
         row.update(status="error", error=f"{type(exc).__name__}: {exc}".splitlines()[0])
@@ -494,58 +508,54 @@ def _safe(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
 
 
-def run_sequence(study_yaml, output_dir=None, limit: int | None = None, workers: int | None = None,
-                 scheduler=None, progress: bool = True):
-    """Run a sequence study, resuming from its results file, and write trajectories and the report.
+def expand_sequence_runs(study: Study, limit: int | None = None, ensure_data: bool = True) -> list[dict]:
+    """Every run of a sequence study (one per sequence and method) as a JSON-ready spec.
 
     Parameters
     ----------
-    study_yaml : path
-        A study file with ``kind: sequence``.
-    output_dir : path, optional
-        Output folder (default ``docs/studies/<name>``).
+    study : Study
+        A loaded sequence study.
     limit : int, optional
-        At most ``limit`` frames per sequence.
-    workers, scheduler, progress
-        As for ``run_study``: one task per (sequence, method).
+        At most ``limit`` frames per sequence (part of the run id: a reduced study is another run).
+    ensure_data : bool
+        Simulate the ``folder`` sequences that need it first (``ensure_sequence_data``) and give
+        the specs their absolute ``path``. Without it the specs are not runnable, but their ids and
+        hashes are the same (a folder's path is not part of a run's definition).
 
     Returns
     -------
-    pandas.DataFrame
-        One row per (sequence, method), sorted, without the poses; ``attrs`` as for ``run_study``.
+    list of dict
+        Specs for ``execute_sequence_run``, with ``run_id``, ``spec_hash`` and ``order``
+        (sequence, method).
     """
-    import pandas as pd
-
-    from .report import write_sequence_report
-
-    study = load_study(study_yaml)
-    if study.kind != "sequence":
-        raise StudyError(f"{study_yaml}: not a sequence study (kind: {study.kind})")
-    out = Path(output_dir) if output_dir is not None else Path("docs") / "studies" / study.name
     specs = []
     for di, ds0 in enumerate(study.datasets):
-        ds = ensure_sequence_data(ds0)
+        ds = ensure_sequence_data(ds0) if ensure_data else dict(ds0)
+        rpe_delta = float(ds["rpe_delta"] if ds.get("rpe_delta") is not None else study.rpe_delta)
         for mi, m in enumerate(study.methods):
             rm = method_for(m, ds["name"])
             if rm is None:
                 continue
             spec = {"study": study.name, "dataset": ds, "method": rm, "threads": study.threads, "limit": limit,
-                    "rpe_delta": float(ds.get("rpe_delta", study.raw.get("rpe_delta", 1.0)))}
+                    "rpe_delta": rpe_delta}
             spec["run_id"] = f"{ds['name']}|{rm['name']}|{limit if limit is not None else 'all'}"
-            spec["spec_hash"] = _hash({k: v for k, v in spec.items() if k != "dataset"}
-                                      | {"dataset": {a: b for a, b in ds.items() if a not in ("_base", "path")}})
+            # the study folder and the (possibly simulated) folder's path do not define the run
+            spec["spec_hash"] = spec_hash({k: v for k, v in spec.items() if k != "dataset"}
+                                          | {"dataset": {a: b for a, b in ds.items() if a not in ("_base", "path")}})
             spec["order"] = [di, mi]
             specs.append(spec)
-    rows, n_done, n_todo = resume_and_execute(specs, execute_sequence_run, out, workers, scheduler, progress,
-                                              study.name)
-    rows.sort(key=lambda r: tuple(r["order"]))
-    # trajectory files and plots
+    return specs
+
+
+def _write_trajectories(rows: list[dict], specs: list[dict], out: Path, limit: int | None) -> dict:
+    """Trajectory files of every finished run (and each sequence's reference); the plots' inputs."""
+    by_id = {s["run_id"]: s for s in specs}
     plots: dict = {}
-    seqs = {}
+    seqs: dict = {}
     for row in rows:
         if row["status"] != "ok":
             continue
-        spec = next(s for s in specs if s["run_id"] == row["run_id"])
+        spec = by_id[row["run_id"]]
         name = row["sequence"]
         if name not in seqs:
             seqs[name] = load_sequence(spec["dataset"], limit)
@@ -561,6 +571,42 @@ def run_sequence(study_yaml, output_dir=None, limit: int | None = None, workers:
             plots[name] = (ref_xyz, seq.reference_label, {})
         _, aligned = trajectory_metrics(seq.reference, poses, seq.timestamps, spec["rpe_delta"])
         plots[name][2][row["method"]] = aligned
+    return plots
+
+
+def run_sequences(study: Study, output_dir: str | Path, limit: int | None = None, workers: int | None = None,
+                  scheduler=None, progress: bool = True):
+    """Run a sequence study, resuming from ``output_dir/runs.jsonl``; write trajectories and the report.
+
+    Parameters
+    ----------
+    study : Study
+        A loaded study with ``kind: sequence`` (``registration.studies.schema.load_study``).
+    output_dir : path
+        Output folder.
+    limit : int, optional
+        At most ``limit`` frames per sequence.
+    workers, scheduler, progress
+        As for ``registration.studies.engine.execute_all``: one task per (sequence, method).
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per (sequence, method), sorted, without the poses; ``attrs`` holds ``executed`` and
+        ``reused``.
+    """
+    import pandas as pd
+
+    from .report import write_sequence_report
+
+    if study.kind != "sequence":
+        raise StudyError(f"{study.path}: not a sequence study (kind: {study.kind})")
+    out = Path(output_dir)
+    specs = expand_sequence_runs(study, limit)
+    rows, n_done, n_todo = resume_and_execute(specs, execute_sequence_run, out, workers, scheduler, progress,
+                                              study.name, on_crash=crashed_row)
+    rows.sort(key=lambda r: tuple(r["order"]))
+    plots = _write_trajectories(rows, specs, out, limit)
     df = pd.DataFrame([{k: v for k, v in r.items() if k not in ("poses", "stamps", "order")} for r in rows])
     df.attrs.update(executed=n_todo, reused=n_done)
     write_sequence_report(df, study, out, plots)

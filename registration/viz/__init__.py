@@ -1,5 +1,5 @@
-"""Inspect a registration while it runs: the inspector protocol and its null object."""
+"""Look at a registration: a Rerun inspector of every iteration (``rerun_inspector``) and PNG plots (``plots``).
 
-from .inspector import Inspector, IterationState, NullInspector
-
-__all__ = ["Inspector", "IterationState", "NullInspector"]
+The hooks an inspector implements (``Inspector``, ``IterationState``, ``NullInspector``) belong to
+the loop that calls them: ``registration.icp.hooks``.
+"""

@@ -1,6 +1,6 @@
 """Step-by-step inspection of a registration in the Rerun viewer (``rerun-sdk``).
 
-``RerunInspector`` implements the inspector protocol (``registration.viz.inspector``) for 2D and 3D
+``RerunInspector`` implements the inspector protocol (``registration.icp.hooks``) for 2D and 3D
 clouds and logs, for every ICP iteration, everything needed to replay the registration: the clouds,
 the correspondences, the residual distribution, the convergence scalars and, at the end, the
 Hessian's eigen-directions, the covariance and the quality verdict::
@@ -213,8 +213,9 @@ def estimate_source_centroid(variant: str, source, target, state, target_centroi
 
     The loop's centred pose is ``T_c = Tr(-c_t) T Tr(c_s)``: ``t_c = R c_s + t - c_t``. At the end of
     an iteration ``t_c`` solves the translation rows of the minimised metric's normal equations for
-    that iteration's pairs and weights: ``sum_j w_j A_j (q_j - R p_j - t_c) = 0`` with ``A_j = I``
-    (point-to-point), ``n_j n_j^T`` (point-to-line/plane) or the GICP information matrix. Solving them
+    that iteration's pairs and weights: ``sum_j w_j A_j (q_j - R p_j - t_c) = 0`` with the variant's
+    ``A_j`` (``Solver.translation_metric``: ``I`` for point-to-point, ``n_j n_j^T`` for
+    point-to-line/plane, the GICP information matrix). Solving them
     for ``t_c`` gives ``c_s = R^T (t_c + c_t - t)``, exact up to the size of the iteration's step (and
     up to a tikhonov / pose-prior term, which this ignores).
 
@@ -240,14 +241,7 @@ def estimate_source_centroid(variant: str, source, target, state, target_centroi
     e = target.points[tidx] - source.points[sel] @ R.T  # q - R p, centred coordinates
     W = float(w.sum())
     t_pp = w @ e / W if W > 0 else e.mean(axis=0)
-    if variant in ("point_to_line", "point_to_plane") and target.normals is not None:
-        n = target.normals[tidx]
-        A = n[:, :, None] * n[:, None, :]
-    elif variant == "gicp" and target.covariances is not None and source.covariances is not None:
-        C = target.covariances[tidx] + R @ source.covariances[sel] @ R.T
-        A = np.linalg.inv(C)
-    else:
-        A = None
+    A = _translation_metric(variant, source, target, sel, tidx, R)
     if A is None:
         t_c = t_pp
     else:
@@ -257,6 +251,21 @@ def estimate_source_centroid(variant: str, source, target, state, target_centroi
         delta = 1e-9 * max(float(np.trace(M)), 1e-300)
         t_c = np.linalg.solve(M + delta * np.eye(d), b + delta * t_pp)
     return R.T @ (t_c + np.asarray(target_centroid, dtype=float) - t)
+
+
+def _translation_metric(variant: str, source, target, sel, tidx, R) -> np.ndarray | None:
+    """The variant's ``A_j`` of the translation normal equations (``Solver.translation_metric``), or None."""
+    from ..solvers import VARIANTS, make_pairs
+
+    if variant not in VARIANTS:
+        return None
+    solver = VARIANTS.get(variant).solver()
+    if (solver.needs_normals and target.normals is None) or (
+        solver.needs_covariances and (target.covariances is None or source.covariances is None)
+    ):
+        return None
+    # only the matched features enter A_j: the source points need not be transformed
+    return solver.translation_metric(make_pairs(solver, source, target, source.points, sel, tidx, R))
 
 
 class RerunInspector:

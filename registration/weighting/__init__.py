@@ -1,7 +1,13 @@
-"""Weight: robust IRLS kernels, gates and trimming. All weights multiply; gates and trimming are 0/1."""
+"""Weight: robust IRLS kernels (one module each, ``KERNELS``), their scale, gates and trimming.
+
+All weights multiply; gates and trimming are 0/1 and remove pairs before the kernel weighs them.
+"""
 
 from .gates import normal_gate
-from .kernels import KERNEL_TUNING, kernel_weights, mad_scale
+from .irls import irls_weights
+from .kernels import KERNELS, Kernel, kernel_weights
+from .scale import kernel_scale_floor, mad_scale
 from .trimming import trim
 
-__all__ = ["KERNEL_TUNING", "kernel_weights", "mad_scale", "normal_gate", "trim"]
+__all__ = ["KERNELS", "Kernel", "irls_weights", "kernel_scale_floor", "kernel_weights", "mad_scale", "normal_gate",
+           "trim"]

@@ -1,4 +1,4 @@
-"""The inspector protocol: hooks the ICP loop calls, and a null inspector that does nothing."""
+"""The hooks the loop calls while it runs (the inspector protocol), and a null inspector that does nothing."""
 
 from __future__ import annotations
 

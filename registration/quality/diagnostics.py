@@ -1,0 +1,175 @@
+"""Diagnostics of a pose: inliers, RMSE, the Gauss-Newton Hessian, its degeneracy, the covariance, the verdict.
+
+``diagnose_level`` computes them on one pyramid level's prepared clouds (the finest, on which the
+registration ended) at a centred pose, for every backend alike: from the correspondences the
+backend handed back (re-scored at the pose), from the library's own Gauss-Newton system, or from
+one fresh association. ``registration.diagnose`` (``ICP.diagnose``) runs the same preparation as
+a registration first, so any pose -- another library's, a pose-graph edge's, a guess -- gets
+exactly the figures our loop would report at its own final pose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .. import lie
+from ..correspondences import make_matcher
+from ..correspondences.associate import associate
+from ..icp import criteria
+from ..solvers import make_pairs, solve_increment
+from ..types import Cloud, Diagnostics, StopReason
+from ..weighting import irls_weights, kernel_scale_floor
+from .covariance import covariance_from_hessian
+from .degeneracy import Degeneracy, analyse_degeneracy
+from .gates import evaluate_gates
+
+if TYPE_CHECKING:
+    from ..backends.base import LevelOutcome
+    from ..config.schema import ICPConfig
+    from ..icp.multiscale import Level
+    from ..preprocess import CentredFrame
+    from ..solvers import Solver
+
+__all__ = ["Diagnostics", "diagnose_level"]
+
+
+@dataclass(frozen=True, eq=False)
+class _Measure:
+    """The statistics of one set of pairs at the pose."""
+
+    n_inliers: int
+    rmse: float
+    H: np.ndarray
+    degeneracy: Degeneracy
+    covariance: np.ndarray
+    sigma2: float
+    fixed_point: StopReason | None = None
+
+
+def diagnose_level(
+    source: Cloud, target: Cloud, level: Level, T: np.ndarray, cfg: ICPConfig, solver: Solver,
+    frame: CentredFrame, evidence: LevelOutcome | None = None, T_init: np.ndarray | None = None,
+) -> tuple[Diagnostics, StopReason | None]:
+    """Our diagnostics at the centred pose ``T`` on one level's prepared, centred clouds.
+
+    Parameters
+    ----------
+    source, target : Cloud
+        The level's clouds (centred frames) with the features the variant needs.
+    level : Level
+        The level (its distance gate and voxel size: the kernel-scale floor).
+    T : (d+1, d+1) array
+        Centred pose ``T_target_source`` to diagnose.
+    cfg : ICPConfig
+        Variant, gates, kernel, degeneracy threshold and quality gates.
+    solver : Solver
+        The variant's solver (residuals and Hessian of the minimised metric).
+    frame : CentredFrame
+        The centroids (the pose is reported in the original frames).
+    evidence : LevelOutcome, optional
+        What a backend handed back for this pose: its system (used as is), its final pairs
+        (re-scored at ``T``), its matcher (searched once), or nothing (a fresh association).
+    T_init : (d+1, d+1) array, optional
+        The initial guess (original frames), for the jump gates; default: the pose itself.
+
+    Returns
+    -------
+    Diagnostics
+    StopReason or None
+        When the evidence asked for a fixed-point test (``LevelOutcome.fixed_point_test``): whether
+        one more Gauss-Newton step at the pose is below the tolerances (``STEP_SIZE``) or not
+        (``BACKEND``); None otherwise.
+    """
+    T_final = frame.original(T)
+    if evidence is not None and evidence.system is not None:
+        m = _from_system(evidence.system, source, T, cfg)
+    else:
+        m = _from_pairs(source, target, level, T, cfg, solver, frame, evidence)
+    deg = m.degeneracy
+    fitness = m.n_inliers / max(len(source), 1)
+    verdict = evaluate_gates(
+        cfg.quality,
+        n_inliers=m.n_inliers,
+        fitness=fitness,
+        rmse=m.rmse,
+        condition_number=deg.condition_number,
+        n_degenerate=deg.degenerate_directions.shape[0],
+        T_init=T_final if T_init is None else T_init,
+        T_final=T_final,
+    )
+    diag = Diagnostics(
+        T_target_source=T_final,
+        n_inliers=m.n_inliers,
+        fitness=fitness,
+        inlier_rmse=m.rmse,
+        hessian=m.H,
+        linearization_point=frame.target_centroid,
+        eigenvalues=deg.eigenvalues,
+        eigenvectors=deg.eigenvectors,
+        condition_number=deg.condition_number,
+        rotation_scale=deg.rotation_scale,
+        degenerate_directions=deg.degenerate_directions,
+        covariance=m.covariance,
+        sigma2=m.sigma2,
+        quality=verdict,
+        n_source=len(source),
+        n_target=len(target),
+    )
+    return diag, m.fixed_point
+
+
+def _from_pairs(source: Cloud, target: Cloud, level: Level, T: np.ndarray, cfg: ICPConfig, solver: Solver,
+                frame: CentredFrame, evidence: LevelOutcome | None) -> _Measure:
+    """From the backend's final pairs re-scored at ``T``, or one association (the backend's matcher or a new one)."""
+    d = source.dim
+    k = lie.dof(d)
+    if evidence is not None and evidence.pairs is not None:
+        sel, tidx = evidence.pairs
+        src_t = source.points @ T[:d, :d].T + T[:d, d]
+    else:
+        matcher = None if evidence is None else evidence.matcher
+        if matcher is None:
+            matcher = make_matcher(cfg.correspondence, target, cfg.projective_window, frame.sensor_origin, cfg)
+        src_t, sel, tidx = associate(matcher, source, target, T, level.max_correspondence_distance, cfg)
+    if sel.size < 1:
+        H = np.zeros((k, k))
+        deg = analyse_degeneracy(H, 1.0, cfg.degeneracy_threshold)
+        return _Measure(0, float("inf"), H, deg, np.full((k, k), np.inf), float("inf"))
+    pairs = make_pairs(solver, source, target, src_t, sel, tidx, T[:d, :d])
+    r = solver.residuals(pairs)
+    w, _ = irls_weights(r, cfg, kernel_scale_floor(cfg, level.voxel_size)[1])
+    inl = w > 0
+    H, g = solver.linearize(pairs, w, r)
+    fixed = None
+    if evidence is not None and evidence.fixed_point_test:
+        fixed = criteria.fixed_point(solve_increment(H, g, None), cfg)
+    n_in = int(inl.sum())
+    rmse = float(np.sqrt(np.mean(r[inl] ** 2))) if n_in else float("inf")
+    s_in = pairs.src[inl]
+    L = float(np.sqrt(np.einsum("ij,ij->", s_in, s_in) / n_in)) if n_in else 1.0
+    deg = analyse_degeneracy(H, L, cfg.degeneracy_threshold)
+    cov, sigma2 = covariance_from_hessian(H, r, w, (deg.eigenvalues, deg.eigenvectors))
+    return _Measure(n_in, rmse, H, deg, cov, sigma2, fixed)
+
+
+def _from_system(system, source: Cloud, T: np.ndarray, cfg: ICPConfig) -> _Measure:
+    """From a library's own Gauss-Newton system (``LevelOutcome.system``), no search.
+
+    ``rotation_scale`` is then the RMS distance of *all* the level's aligned source points from
+    the linearisation point (the inliers are not known); ``Result.rotation_scale`` says so.
+    """
+    k = lie.dof(source.dim)
+    H = np.asarray(system.H, dtype=float)
+    n_in = int(system.n_inliers)
+    sse = float(system.sse)
+    rmse = float(np.sqrt(sse / n_in)) if n_in else float("inf")
+    d = source.dim
+    src_t = source.points @ T[:d, :d].T + T[:d, d]
+    L = float(np.sqrt(np.mean(np.einsum("ij,ij->i", src_t, src_t))))
+    deg = analyse_degeneracy(H, L, cfg.degeneracy_threshold)
+    cov, sigma2 = covariance_from_hessian(H, None, None, (deg.eigenvalues, deg.eigenvectors),
+                                          sigma2=sse / max(n_in - k, 1.0))
+    return _Measure(n_in, rmse, H, deg, cov, sigma2)

@@ -1,0 +1,60 @@
+"""The kernel scale: re-estimated from the residuals (MAD), with a floor that anneals from the voxel size."""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from .kernels import KERNELS
+
+__all__ = ["kernel_scale_floor", "mad_scale"]
+
+# 1 / Phi^-1(3/4): makes the median absolute deviation a consistent estimator of a Gaussian sigma.
+_MAD_TO_SIGMA = 1.482602218505602
+
+
+class ScaleOptions(Protocol):
+    """The option the floor reads (``ICPConfig`` has it)."""
+
+    kernel_scale_min: float | None
+
+
+def mad_scale(residuals: np.ndarray, kernel: str, floor: float = 0.0) -> float:
+    """Kernel scale re-estimated from the residuals: ``k * 1.4826 * median(|r|)``, at least ``floor``.
+
+    ``k`` is the kernel's tuning constant (``Kernel.tuning``). The median of ``|r|`` (zero-centred
+    MAD) is used because ICP residuals are centred on zero at the solution; see Bergström &
+    Edlund, *Robust registration of point sets using iteratively reweighted least squares*,
+    Comput. Optim. Appl. 2014.
+    """
+    if residuals.size == 0:
+        return max(floor, 1e-12)
+    a = np.abs(residuals)
+    m = a.size // 2
+    part = np.partition(a, [m - 1, m] if a.size % 2 == 0 else m)
+    med = part[m] if a.size % 2 else 0.5 * (part[m - 1] + part[m])
+    sigma = _MAD_TO_SIGMA * float(med)
+    tuning = KERNELS.get(kernel).tuning
+    return max((1.0 if tuning is None else tuning) * sigma, floor, 1e-12)
+
+
+def kernel_scale_floor(cfg: ScaleOptions, voxel: float | None) -> tuple[float, float]:
+    """Floors of the MAD kernel scale at a level with voxels of ``voxel`` (m; None: not voxelised).
+
+    Returns ``(start, end)``: the loop's first level anneals its floor from ``start`` to ``end``,
+    halving it every iteration (graduated robustness, as in graduated non-convexity: Yang et al.,
+    *Graduated non-convexity for robust spatial perception*, RA-L 2020); later levels, and the
+    diagnostics, use ``end``. ``end`` is ``cfg.kernel_scale_min`` (default 5 mm); ``start`` is the
+    voxel size when that is larger and ``kernel_scale_min`` was not set (else ``end``: no annealing).
+
+    Why: far from the solution the MAD of the many pairs that already fit (the ground) sets a
+    scale of millimetres, and IRLS then treats every wall still a metre from its place as an
+    outlier and crawls (weights ~ c / |r|, an L1 regime); residuals below the sampling resolution
+    are no evidence of an outlier. The README ("Speed") has the measurements behind the choice of
+    the voxel size as the starting floor.
+    """
+    end = 0.005 if cfg.kernel_scale_min is None else cfg.kernel_scale_min
+    if cfg.kernel_scale_min is not None or voxel is None:
+        return end, end
+    return max(end, float(voxel)), end
