@@ -1,12 +1,12 @@
 # Two commands (see README): `make demo` installs everything and registers bundled real data;
 # `make test` installs everything and runs the whole test suite. Both work on a fresh Debian
-# machine with Python 3.11 and are safe to re-run.
+# machine with Python 3.11 and are safe to re-run. CI (.ci/run) runs `make lint typecheck test`.
 PYTHON ?= python3
 VENV   ?= .venv
 PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 
-.PHONY: demo test install system-deps lint bench clean
+.PHONY: demo test test-fast install system-deps lint typecheck check bench clean
 
 # Shared libraries Open3D's wheel loads at import time; installed only where missing.
 SYSTEM_LIBS = libgl1 libgomp1 libusb-1.0-0 libegl1 libx11-6
@@ -32,11 +32,23 @@ install: $(STAMP)
 demo: install
 	$(VENV)/bin/registration demo
 
+# the whole suite, slow real-data runs included (what CI runs)
 test: install
 	$(PY) -m pytest -q -n 2 tests
 
+# the developers' default: everything but the tests marked slow (long real-data runs, the wheel)
+test-fast: install
+	$(PY) -m pytest -q -n 2 -m "not slow" tests
+
+# ruff, with the complexity rule (C901, max 12: pyproject.toml)
 lint: install
 	$(VENV)/bin/ruff check .
+
+# mypy on the public API and the stage contracts (the files listed in pyproject.toml)
+typecheck: install
+	$(VENV)/bin/mypy
+
+check: lint typecheck test
 
 bench: install
 	$(PY) scripts/bench_2d.py

@@ -145,10 +145,35 @@ def align(
     plot: Annotated[Path | None, typer.Option(help="Save a PNG: before/after overlay and convergence.")] = None,
 ) -> None:
     """Register SOURCE onto TARGET and print the pose and its quality report."""
-    from . import __version__
     from .api import align as do_align
+    from .types import RegistrationError
+
+    src, tgt, T0, cfg, choice, warnings = _align_inputs(source, target, variant, config, init, backend, voxel,
+                                                         max_distance)
+    insp = _inspector(rerun, rerun_spawn)
+    try:
+        result = do_align(src, tgt, init=T0, config=cfg, inspector=insp)
+    except RegistrationError as exc:
+        _fail(f"{source} onto {target}: {exc}")
+    finally:
+        if insp is not None:
+            insp.close()
+    if plot is not None:
+        from .viz.plots import plot_result
+
+        plot_result(result, src, tgt, path=plot, init=T0)
+    if not quiet:  # only once the run has gone through: an error stays a single line
+        for w in warnings:
+            typer.echo(w, err=True)
+    if save_aligned is not None:
+        _save_aligned(save_aligned, result, src)
+    _report(result, _payload(result, cfg, T0, choice), output, as_json, quiet)
+
+
+def _align_inputs(source, target, variant, config, init, backend, voxel, max_distance):
+    """Both clouds, the initial pose, the configuration (and the variant choice), warnings; exit 2 on bad input."""
     from .config import resolve_config
-    from .io import load_cloud, write_atomic
+    from .io import load_cloud
     from .types import RegistrationError
 
     try:
@@ -173,36 +198,35 @@ def align(
         cfg = resolve_config(variant=variant, config=config, dim=src.dim, **overrides)
     except RegistrationError as exc:
         _fail(str(exc))
-    insp = None
-    if rerun is not None or rerun_spawn:
-        try:
-            from .viz.rerun_inspector import RerunInspector
-        except ImportError as exc:
-            _fail(f"--rerun needs rerun-sdk ({exc})")
-        insp = RerunInspector(recording_path=rerun, spawn=rerun_spawn, application_id="registration align")
+    return src, tgt, T0, cfg, choice, warnings
+
+
+def _inspector(rerun: Path | None, spawn: bool):
+    """A Rerun inspector when a recording or a live viewer is asked for, else None."""
+    if rerun is None and not spawn:
+        return None
     try:
-        result = do_align(src, tgt, init=T0, config=cfg, inspector=insp)
+        from .viz.rerun_inspector import RerunInspector
+    except ImportError as exc:
+        _fail(f"--rerun needs rerun-sdk ({exc})")
+    return RerunInspector(recording_path=rerun, spawn=spawn, application_id="registration align")
+
+
+def _save_aligned(path: Path, result, src) -> None:
+    from . import lie
+    from .io import save_cloud
+    from .types import Cloud, RegistrationError
+
+    try:
+        save_cloud(path, Cloud(lie.transform_points(result.T_target_source, src.points)))
     except RegistrationError as exc:
-        _fail(f"{source} onto {target}: {exc}")
-    finally:
-        if insp is not None:
-            insp.close()
-    if plot is not None:
-        from .viz.plots import plot_result
+        _fail(str(exc))
 
-        plot_result(result, src, tgt, path=plot, init=T0)
-    if not quiet:  # only once the run has gone through: an error stays a single line
-        for w in warnings:
-            typer.echo(w, err=True)
-    if save_aligned is not None:
-        from . import lie
-        from .io import save_cloud
-        from .types import Cloud
 
-        try:
-            save_cloud(save_aligned, Cloud(lie.transform_points(result.T_target_source, src.points)))
-        except RegistrationError as exc:
-            _fail(str(exc))
+def _payload(result, cfg, T0, choice) -> dict:
+    """Every Result field, the configuration, the initial pose, the variant choice and the versions."""
+    from . import __version__
+
     payload = result.to_dict()
     payload["config"] = cfg.model_dump()
     if T0 is not None:
@@ -210,6 +234,13 @@ def align(
     if choice is not None:
         payload["choice"] = choice.as_dict()
     payload["versions"] = {"registration": __version__, "numpy": np.__version__, "python": sys.version.split()[0]}
+    return payload
+
+
+def _report(result, payload: dict, output: Path | None, as_json: bool, quiet: bool) -> None:
+    """Write / print the result and leave with its exit code."""
+    from .io import write_atomic
+
     if output is not None:
         write_atomic(output, json.dumps(payload, indent=1))
     if as_json:

@@ -16,6 +16,7 @@ closed forms are the planar special case (Eade, *Lie Groups for 2D and 3D Transf
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -54,12 +55,12 @@ def skew(w: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -wz, wy], [wz, 0.0, -wx], [-wy, wx, 0.0]])
 
 
-def exp_se2(xi: np.ndarray) -> np.ndarray:
+def exp_se2(xi: np.ndarray | Sequence[float]) -> np.ndarray:
     """Exponential map of se(2).
 
     Parameters
     ----------
-    xi : (3,) array
+    xi : (3,) array or sequence of 3 floats
         Twist ``(x, y, theta)``; metres and radians.
 
     Returns

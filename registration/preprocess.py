@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -99,7 +99,7 @@ def features(cloud: Cloud, needs: FeatureNeeds, cfg: FeatureOptions) -> Cloud:
     return cloud.with_(**changes) if changes else cloud
 
 
-def as_cloud(x, name: str) -> Cloud:
+def as_cloud(x: object, name: str) -> Cloud:
     """Accept a ``Cloud`` or an ``(N, 2|3)`` array; anything else is a clear ``RegistrationError``."""
     if isinstance(x, Cloud):
         return x
@@ -249,7 +249,7 @@ def crop_range(cloud: Cloud, min_range: float, max_range: float | None) -> tuple
     return (cloud.select(keep) if n_drop else cloud), n_drop
 
 
-def _to_o3d(points: np.ndarray):
+def _to_o3d(points: np.ndarray) -> Any:
     import open3d as o3d
 
     p3 = points if points.shape[1] == 3 else np.column_stack([points, np.zeros(len(points))])

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import Any
 
 import numpy as np
 
@@ -120,9 +121,9 @@ class Cloud:
             angle_increment=self.angle_increment,
         )
 
-    def with_(self, **changes) -> Cloud:
+    def with_(self, **changes: Any) -> Cloud:
         """A copy with some fields replaced (e.g. ``cloud.with_(normals=n)``)."""
-        fields = dict(
+        fields: dict[str, Any] = dict(
             points=self.points,
             normals=self.normals,
             covariances=self.covariances,
@@ -300,10 +301,10 @@ class Diagnostics:
         """True when at least one weakly constrained direction was found."""
         return self.degenerate_directions.shape[0] > 0
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary of every field (arrays as nested lists, inf as the string "inf")."""
 
-        def conv(v):
+        def conv(v: Any) -> Any:
             if isinstance(v, np.ndarray):
                 return conv(v.tolist())
             if isinstance(v, float) and not np.isfinite(v):

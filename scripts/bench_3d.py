@@ -346,6 +346,46 @@ def our_configs(wl: Workload, threads: int, vgicp_voxel: float, tensor_min_voxel
 
 
 # ============================================================================= direct calls on our inputs (target 2)
+REF_GROUP = "direct, our inputs"
+
+
+@dataclass
+class RefLevel:
+    """Our preparation of one workload with a single-level config: what the direct calls are handed."""
+
+    cfg: object  # the ICPConfig
+    lc: object  # the prepared level: source / target clouds (normals, covariances) and backend handles
+    Tc: np.ndarray  # the initial pose in the centred frame
+    original: Callable[[np.ndarray], np.ndarray]  # centred pose -> T_target_source
+    level: object  # the level's settings (voxel, gate, iteration cap)
+    dmax: float
+    threads: int
+
+    @property
+    def s_l(self):
+        return self.lc.source
+
+    @property
+    def t_l(self):
+        return self.lc.target
+
+    @property
+    def ns(self) -> int:
+        return len(self.lc.source)
+
+    @property
+    def nt(self) -> int:
+        return len(self.lc.target)
+
+    @property
+    def key(self) -> str:
+        return f"ref/{self.cfg.backend}/{self.cfg.variant}"
+
+    @property
+    def label(self) -> str:
+        return f"{self.cfg.variant} ({self.cfg.backend} calls as our backend)"
+
+
 def reference_method(cfg, wl: Workload, threads: int) -> Method | None:
     """The library calls our ``cfg.backend`` makes, on our prepared level clouds, timed alone."""
     from registration import ICP
@@ -356,124 +396,151 @@ def reference_method(cfg, wl: Workload, threads: int) -> Method | None:
     if len(levels) != 1:
         return None
     pair = icp.prepare(wl.src_cloud, wl.tgt_cloud, wl.init)
-    lc = pair.pyramid[0]
-    s_l, t_l = lc.source, lc.target
-    Tc = pair.T_centred
-    original = pair.frame.original  # centred pose -> T_target_source
     level = levels[0]
-    dmax = float(level.max_correspondence_distance)
+    ref = RefLevel(cfg, pair.pyramid[0], pair.T_centred, pair.frame.original, level,
+                   float(level.max_correspondence_distance), threads)
+    build = {"open3d": _ref_open3d, "open3d_tensor": _ref_open3d_tensor}.get(cfg.backend, _ref_small_gicp)
+    return build(ref)
+
+
+def _ref_open3d(ref: RefLevel) -> Method | None:
+    """Open3D legacy ``PointCloud`` + ``registration_icp`` / ``registration_generalized_icp`` as our open3d backend
+    calls them (kernel scale and GICP normals derived outside the timer); ``None`` if GICP has no plane normals."""
+    import open3d as o3d
+
+    from registration.backends import open3d_backend as ob
+
+    cfg, s_l, t_l, Tc, dmax, level = ref.cfg, ref.s_l, ref.t_l, ref.Tc, ref.dmax, ref.level
     v = cfg.variant
-    key = f"ref/{cfg.backend}/{v}"
-    label = f"{v} ({cfg.backend} calls as our backend)"
-    ns, nt = len(s_l), len(t_l)
+    reg = o3d.pipelines.registration
+    V3 = o3d.utility.Vector3dVector
+    sp = np.array(s_l.points, order="C")
+    tp = np.array(t_l.points, order="C")
+    tn = None if t_l.normals is None else np.array(t_l.normals, order="C")
+    scale = None
+    if v == "point_to_plane" and cfg.kernel != "none":
+        scale = cfg.kernel_scale if cfg.kernel_scale is not None else ob.initial_scale(cfg, s_l, t_l, Tc, dmax)
+        kernel = ob._loss(cfg, scale)
+    if v == "gicp":
+        fs, ft = ob.plane_normals(np.asarray(s_l.covariances)), ob.plane_normals(np.asarray(t_l.covariances))
+        if fs is None or ft is None:
+            return None
+        sn, tgn, eps = np.array(fs[0], order="C"), np.array(ft[0], order="C"), fs[1]
 
-    if cfg.backend == "open3d":
-        import open3d as o3d
+    def run() -> Sample:
+        t0 = time.perf_counter()
+        crit = reg.ICPConvergenceCriteria(relative_fitness=cfg.cost_tolerance, relative_rmse=cfg.cost_tolerance,
+                                          max_iteration=level.max_iterations)
+        a = o3d.geometry.PointCloud(V3(sp))
+        b = o3d.geometry.PointCloud(V3(tp))
+        if v == "point_to_point":
+            r = reg.registration_icp(a, b, dmax, Tc, reg.TransformationEstimationPointToPoint(False), crit)
+        elif v == "point_to_plane":
+            b.normals = V3(tn)
+            est = (reg.TransformationEstimationPointToPlane() if scale is None
+                   else reg.TransformationEstimationPointToPlane(kernel))
+            r = reg.registration_icp(a, b, dmax, Tc, est, crit)
+        else:
+            a.normals = V3(sn)
+            b.normals = V3(tgn)
+            r = reg.registration_generalized_icp(a, b, dmax, Tc, reg.TransformationEstimationForGeneralizedICP(eps),
+                                                 crit)
+        T = np.asarray(r.transformation)
+        dt = time.perf_counter() - t0
+        return Sample(0.0, dt, ref.original(T), None, ref.ns, ref.nt)
 
+    return Method(ref.key, REF_GROUP, ref.label, run)
+
+
+def _ref_open3d_tensor(ref: RefLevel) -> Method:
+    """Open3D tensor ``PointCloud`` + one-scale ``multi_scale_icp`` as our open3d_tensor backend calls it (oriented
+    target normals and kernel scale derived outside the timer)."""
+    import open3d as o3d
+
+    from registration.backends import open3d_tensor_backend as tb
+
+    cfg, s_l, t_l, Tc, dmax, level = ref.cfg, ref.s_l, ref.t_l, ref.Tc, ref.dmax, ref.level
+    v = cfg.variant
+    treg = o3d.t.pipelines.registration
+    sp = np.array(s_l.points, order="C")
+    tp = np.array(t_l.points, order="C")
+    tn = None if t_l.normals is None else np.array(tb._oriented(t_l.normals, t_l.points), order="C")
+    est_kernel = None
+    if v == "point_to_plane" and cfg.kernel != "none":
         from registration.backends import open3d_backend as ob
 
-        reg = o3d.pipelines.registration
-        V3 = o3d.utility.Vector3dVector
-        sp = np.array(s_l.points, order="C")
-        tp = np.array(t_l.points, order="C")
-        tn = None if t_l.normals is None else np.array(t_l.normals, order="C")
-        scale = None
-        if v == "point_to_plane" and cfg.kernel != "none":
-            scale = cfg.kernel_scale if cfg.kernel_scale is not None else ob.initial_scale(cfg, s_l, t_l, Tc, dmax)
-            kernel = ob._loss(cfg, scale)
-        if v == "gicp":
-            fs, ft = ob.plane_normals(np.asarray(s_l.covariances)), ob.plane_normals(np.asarray(t_l.covariances))
-            if fs is None or ft is None:
-                return None
-            sn, tgn, eps = np.array(fs[0], order="C"), np.array(ft[0], order="C"), fs[1]
+        sc = cfg.kernel_scale
+        if sc is None:  # as the backend: MAD once at the initial pose, capped at finest voxel / 5
+            sc = ob.initial_scale(cfg, s_l, t_l, Tc, dmax)
+            if level.voxel_size is not None:
+                sc = min(sc, level.voxel_size / 5.0)
+        est_kernel = tb.robust_kernel(cfg.kernel, sc)
 
-        def run() -> Sample:
-            t0 = time.perf_counter()
-            crit = reg.ICPConvergenceCriteria(relative_fitness=cfg.cost_tolerance, relative_rmse=cfg.cost_tolerance,
-                                              max_iteration=level.max_iterations)
-            a = o3d.geometry.PointCloud(V3(sp))
-            b = o3d.geometry.PointCloud(V3(tp))
-            if v == "point_to_point":
-                r = reg.registration_icp(a, b, dmax, Tc, reg.TransformationEstimationPointToPoint(False), crit)
-            elif v == "point_to_plane":
-                b.normals = V3(tn)
-                est = (reg.TransformationEstimationPointToPlane() if scale is None
-                       else reg.TransformationEstimationPointToPlane(kernel))
-                r = reg.registration_icp(a, b, dmax, Tc, est, crit)
-            else:
-                a.normals = V3(sn)
-                b.normals = V3(tgn)
-                r = reg.registration_generalized_icp(a, b, dmax, Tc, reg.TransformationEstimationForGeneralizedICP(eps),
-                                                     crit)
-            T = np.asarray(r.transformation)
-            dt = time.perf_counter() - t0
-            return Sample(0.0, dt, original(T), None, ns, nt)
-    elif cfg.backend == "open3d_tensor":
-        import open3d as o3d
+    def run() -> Sample:
+        t0 = time.perf_counter()
+        a = o3d.t.geometry.PointCloud(o3d.core.Tensor(sp))
+        b = o3d.t.geometry.PointCloud(o3d.core.Tensor(tp))
+        if v == "point_to_point":
+            est = treg.TransformationEstimationPointToPoint()
+        else:
+            b.point.normals = o3d.core.Tensor(tn)
+            est = (treg.TransformationEstimationPointToPlane() if est_kernel is None
+                   else treg.TransformationEstimationPointToPlane(est_kernel))
+        crit = [treg.ICPConvergenceCriteria(relative_fitness=cfg.cost_tolerance, relative_rmse=cfg.cost_tolerance,
+                                            max_iteration=level.max_iterations)]
+        r = treg.multi_scale_icp(a, b, o3d.utility.DoubleVector([-1.0]), crit, o3d.utility.DoubleVector([dmax]),
+                                 o3d.core.Tensor(Tc), est)
+        T = np.asarray(r.transformation.numpy())
+        dt = time.perf_counter() - t0
+        return Sample(0.0, dt, ref.original(T), None, ref.ns, ref.nt)
 
-        from registration.backends import open3d_tensor_backend as tb
+    return Method(ref.key, REF_GROUP, ref.label, run)
 
-        treg = o3d.t.pipelines.registration
-        sp = np.array(s_l.points, order="C")
-        tp = np.array(t_l.points, order="C")
-        tn = None if t_l.normals is None else np.array(tb._oriented(t_l.normals, t_l.points), order="C")
-        est_kernel = None
-        if v == "point_to_plane" and cfg.kernel != "none":
-            from registration.backends import open3d_backend as ob
 
-            sc = cfg.kernel_scale
-            if sc is None:  # as the backend: MAD once at the initial pose, capped at finest voxel / 5
-                sc = ob.initial_scale(cfg, s_l, t_l, Tc, dmax)
-                if level.voxel_size is not None:
-                    sc = min(sc, level.voxel_size / 5.0)
-            est_kernel = tb.robust_kernel(cfg.kernel, sc)
+def _ref_small_gicp(ref: RefLevel) -> Method:
+    """small_gicp ``align`` (ICP / PLANE_ICP / GICP, or VGICP on a voxel map) on the very objects our small_gicp
+    backend's ``prepare`` made during our preparation."""
+    import small_gicp
 
-        def run() -> Sample:
-            t0 = time.perf_counter()
-            a = o3d.t.geometry.PointCloud(o3d.core.Tensor(sp))
-            b = o3d.t.geometry.PointCloud(o3d.core.Tensor(tp))
-            if v == "point_to_point":
-                est = treg.TransformationEstimationPointToPoint()
-            else:
-                b.point.normals = o3d.core.Tensor(tn)
-                est = (treg.TransformationEstimationPointToPlane() if est_kernel is None
-                       else treg.TransformationEstimationPointToPlane(est_kernel))
-            crit = [treg.ICPConvergenceCriteria(relative_fitness=cfg.cost_tolerance, relative_rmse=cfg.cost_tolerance,
-                                                max_iteration=level.max_iterations)]
-            r = treg.multi_scale_icp(a, b, o3d.utility.DoubleVector([-1.0]), crit, o3d.utility.DoubleVector([dmax]),
-                                     o3d.core.Tensor(Tc), est)
-            T = np.asarray(r.transformation.numpy())
-            dt = time.perf_counter() - t0
-            return Sample(0.0, dt, original(T), None, ns, nt)
-    else:
-        import small_gicp
+    cfg, lc, level = ref.cfg, ref.lc, ref.level
+    typ = {"point_to_point": "ICP", "point_to_plane": "PLANE_ICP", "gicp": "GICP"}[cfg.variant]
+    # the backend's small_gicp objects, made by its ``prepare`` during our preparation (not timed
+    # here, as they are not timed in the backend's reg either)
+    hs, ht = lc.source_handle, lc.target_handle
+    opts = dict(init_T_target_source=ref.Tc, max_correspondence_distance=ref.dmax, num_threads=ref.threads,
+                max_iterations=level.max_iterations, rotation_epsilon=cfg.rotation_tolerance,
+                translation_epsilon=cfg.translation_tolerance)
+    key, label = ref.key, ref.label
+    if cfg.vgicp_resolution is not None:
+        key += "-vgicp"
+        label = f"gicp, VGICP {cfg.vgicp_resolution:g} m (small_gicp calls as our backend)"
 
-        typ = {"point_to_point": "ICP", "point_to_plane": "PLANE_ICP", "gicp": "GICP"}[v]
-        # the backend's small_gicp objects, made by its ``prepare`` during our preparation (not timed
-        # here, as they are not timed in the backend's reg either)
-        hs, ht = lc.source_handle, lc.target_handle
-        opts = dict(init_T_target_source=Tc, max_correspondence_distance=dmax, num_threads=threads,
-                    max_iterations=level.max_iterations, rotation_epsilon=cfg.rotation_tolerance,
-                    translation_epsilon=cfg.translation_tolerance)
-        if cfg.vgicp_resolution is not None:
-            key += "-vgicp"
-            label = f"gicp, VGICP {cfg.vgicp_resolution:g} m (small_gicp calls as our backend)"
+    def run() -> Sample:
+        t0 = time.perf_counter()
+        if ht["voxelmap"] is not None:
+            r = small_gicp.align(ht["voxelmap"], hs["pc"], **opts)
+        else:
+            r = small_gicp.align(ht["pc"], hs["pc"], ht["tree"], registration_type=typ, **opts)
+        T = np.asarray(r.T_target_source)
+        dt = time.perf_counter() - t0
+        return Sample(0.0, dt, ref.original(T), int(r.iterations) + 1, ref.ns, ref.nt)
 
-        def run() -> Sample:
-            t0 = time.perf_counter()
-            if ht["voxelmap"] is not None:
-                r = small_gicp.align(ht["voxelmap"], hs["pc"], **opts)
-            else:
-                r = small_gicp.align(ht["pc"], hs["pc"], ht["tree"], registration_type=typ, **opts)
-            T = np.asarray(r.T_target_source)
-            dt = time.perf_counter() - t0
-            return Sample(0.0, dt, original(T), int(r.iterations) + 1, ns, nt)
-
-    return Method(key, "direct, our inputs", label, run)
+    return Method(key, REF_GROUP, label, run)
 
 
 # ============================================================================= peers called directly
 def open3d_methods(wl: Workload, args) -> list[Method]:
+    """Open3D's legacy pipelines for every variant, and its tensor point-to-plane at voxels
+    >= ``--tensor-min-voxel``."""
+    out = _open3d_legacy_methods(wl, args)
+    if wl.voxel is not None and wl.voxel >= args.tensor_min_voxel:
+        out.append(_open3d_tensor_method(wl, args))
+    return out
+
+
+def _open3d_legacy_methods(wl: Workload, args) -> list[Method]:
+    """Open3D legacy ``registration_icp`` point-to-point / point-to-plane and ``registration_generalized_icp``,
+    from the raw points (prepare: ``PointCloud``, ``voxel_down_sample``, ``estimate_normals`` where needed)."""
     import open3d as o3d
 
     reg = o3d.pipelines.registration
@@ -510,32 +577,38 @@ def open3d_methods(wl: Workload, args) -> list[Method]:
 
     labels = {"point_to_point": "legacy point-to-point", "point_to_plane": "legacy point-to-plane",
               "gicp": "legacy GICP"}
-    out = [Method(f"o3d/{v}", "Open3D", labels[v], legacy(v)) for v in VARIANTS]
-    if vox is not None and vox >= args.tensor_min_voxel:
-        treg = o3d.t.pipelines.registration
+    return [Method(f"o3d/{v}", "Open3D", labels[v], legacy(v)) for v in VARIANTS]
 
-        def tprepare():
-            out_t = []
-            for i, pts in enumerate((wl.src_raw, wl.tgt_raw)):
-                pc = o3d.t.geometry.PointCloud(o3d.core.Tensor(valid_points(pts))).voxel_down_sample(vox)
-                if i == 1:
-                    pc.estimate_normals(max_nn=k)
-                out_t.append(pc)
-            return out_t
 
-        def trun() -> Sample:
-            tp, (a, b) = timed(tprepare)
-            t0 = time.perf_counter()
-            r = treg.multi_scale_icp(a, b, o3d.utility.DoubleVector([-1.0]),
-                                     [treg.ICPConvergenceCriteria(1e-6, 1e-6, args.max_iter)],
-                                     o3d.utility.DoubleVector([PEER_GATE["point_to_plane"]]), o3d.core.Tensor(wl.init),
-                                     treg.TransformationEstimationPointToPlane())
-            T = r.transformation.numpy()
-            dt = time.perf_counter() - t0
-            return Sample(tp, dt, T, int(r.num_iterations), len(a.point.positions), len(b.point.positions))
+def _open3d_tensor_method(wl: Workload, args) -> Method:
+    """Open3D tensor point-to-plane: ``o3d.t`` voxel_down_sample + target estimate_normals (prepare), then
+    ``multi_scale_icp`` with one scale at -1 ("as given")."""
+    import open3d as o3d
 
-        out.append(Method("o3d-t/point_to_plane", "Open3D tensor", "multi_scale_icp point-to-plane", trun))
-    return out
+    treg = o3d.t.pipelines.registration
+    k, vox = args.peer_k, wl.voxel
+
+    def tprepare():
+        out_t = []
+        for i, pts in enumerate((wl.src_raw, wl.tgt_raw)):
+            pc = o3d.t.geometry.PointCloud(o3d.core.Tensor(valid_points(pts))).voxel_down_sample(vox)
+            if i == 1:
+                pc.estimate_normals(max_nn=k)
+            out_t.append(pc)
+        return out_t
+
+    def trun() -> Sample:
+        tp, (a, b) = timed(tprepare)
+        t0 = time.perf_counter()
+        r = treg.multi_scale_icp(a, b, o3d.utility.DoubleVector([-1.0]),
+                                 [treg.ICPConvergenceCriteria(1e-6, 1e-6, args.max_iter)],
+                                 o3d.utility.DoubleVector([PEER_GATE["point_to_plane"]]), o3d.core.Tensor(wl.init),
+                                 treg.TransformationEstimationPointToPlane())
+        T = r.transformation.numpy()
+        dt = time.perf_counter() - t0
+        return Sample(tp, dt, T, int(r.num_iterations), len(a.point.positions), len(b.point.positions))
+
+    return Method("o3d-t/point_to_plane", "Open3D tensor", "multi_scale_icp point-to-plane", trun)
 
 
 def small_gicp_methods(wl: Workload, args) -> list[Method]:
@@ -674,109 +747,159 @@ def _fe(x: float, nd: int = 4) -> str:
     return "nan" if not np.isfinite(x) else f"{x:.{nd}f}"
 
 
-def report(out: Output, wls: list[Workload], methods: dict[str, list[Method]]) -> None:
+def _ok(by: dict[str, Method], k: str) -> bool:
+    """Whether method ``k`` ran on this workload and has timed samples."""
+    return k in by and by[k].failed is None and bool(by[k].samples)
+
+
+def _method_row(m: Method, err: tuple[float, float]) -> list[str]:
+    """One row of a workload table: medians of the timers, and the warm-up run's iterations, errors and points."""
+    if m.failed is not None:
+        return [m.group, m.label, "-", "-", "-", "-", "-", "-", "-", "-", "-", "failed: " + m.failed]
+    f = m.first
+    pts = f"{f.n_src if f.n_src is not None else '-'} / {f.n_tgt if f.n_tgt is not None else '-'}"
+    et, er = err
+    return [m.group, m.label, fmt_ms(m.med("prep")), fmt_ms(m.med("reg")), fmt_ms(m.med("loop")),
+            fmt_ms(m.med("diag")), fmt_ms(m.total()), "-" if f.iters is None else str(f.iters),
+            _fe(et), _fe(er), pts, f.note]
+
+
+def _workload_table(out: Output, wl: Workload, ms: list[Method], err: dict[str, tuple[float, float]]) -> None:
+    """The table of every method run on one workload."""
     from registration.evaluation import pose_error
 
+    rows = [_method_row(m, err[m.key]) for m in ms]
+    ie = pose_error(wl.init, wl.T_ref)
+    out.table(f"{wl.name}, init {wl.init_name} (init error {ie[0]:.3f} m / {ie[1]:.3f} deg)",
+              ["group", "method", "prep ms", "reg ms", "loop ms", "diag ms", "total ms", "iters", "err t [m]",
+               "err r [deg]", "pts src / tgt", "stop / note"], rows,
+              caption="medians over repeats; reg = total - prep; loop and diag are parts of reg (ours only); "
+                      "errors and iterations of the warm-up run.")
+
+
+def _target1_rows(tag: str, by: dict[str, Method], err: dict[str, tuple[float, float]]) -> list[list[str]]:
+    """Target (1) on one workload: our native trim + Huber point_to_plane against Open3D's legacy point-to-plane."""
+    if not (_ok(by, TRIM_HUBER) and _ok(by, "o3d/point_to_plane")):
+        return []
+    a, b = by[TRIM_HUBER], by["o3d/point_to_plane"]
+    ratio = a.med("reg") / b.med("reg")
+    rmin = a.best("reg") / b.best("reg")
+    (ta, ra), (tb, rb) = err[TRIM_HUBER], err["o3d/point_to_plane"]
+    acc = bool(ta <= tb + ACC_TOL_T and ra <= rb + ACC_TOL_R)
+    v = "PASS" if ratio <= TARGET_1 and acc else "MISS"
+    why = [] if v == "PASS" else (["time"] if ratio > TARGET_1 else []) + ([] if acc else ["accuracy"])
+    return [[tag, "trim+huber vs Open3D p2plane", f"{fmt_ms(a.med('reg'))} / {fmt_ms(b.med('reg'))}",
+             f"{ratio:.2f}x", f"{rmin:.2f}x", f"{_fe(ta)} / {_fe(tb)}", f"{_fe(ra)} / {_fe(rb)}",
+             f"{fmt_ms(a.total())} / {fmt_ms(b.total())}",
+             f"{v} ({ratio:.2f}x{', ' + ' + '.join(why) if why else ''})"]]
+
+
+def _target2_rows(tag: str, by: dict[str, Method]) -> list[list[str]]:
+    """Target (2) on one workload: each Open3D / Open3D tensor / small_gicp backend configuration against the
+    direct calls on our inputs."""
+    from registration.evaluation import pose_error
+
+    pairs2 = [(f"ours/{b_}/{v_}", f"ref/{b_}/{v_}", f"{b_} {v_}")
+              for b_ in ("open3d", "open3d_tensor", "small_gicp") for v_ in VARIANTS]
+    pairs2.append(("ours/small_gicp/vgicp", "ref/small_gicp/gicp-vgicp", "small_gicp gicp (VGICP)"))
+    rows = []
+    for ko, kr, name in pairs2:
+        if not (_ok(by, ko) and _ok(by, kr)):
+            continue
+        a, b = by[ko], by[kr]
+        ratio = a.med("reg") / b.med("reg")
+        rmin = a.best("reg") / b.best("reg")
+        dt_, dr_ = pose_error(a.first.T, b.first.T) if np.all(np.isfinite(a.first.T)) else (np.nan, np.nan)
+        rows.append([tag, name, fmt_ms(a.med("reg")), fmt_ms(a.med("loop")),
+                     fmt_ms(a.med("diag")), fmt_ms(b.med("reg")), f"{ratio:.2f}x", f"{rmin:.2f}x",
+                     f"{dt_:.1e} m / {dr_:.1e} deg", f"{verdict(ratio, TARGET_2)} ({ratio:.2f}x)"])
+    return rows
+
+
+def _target3_rows(tag: str, ms: list[Method], by: dict[str, Method],
+                  err: dict[str, tuple[float, float]]) -> list[list[str]]:
+    """Target (3) on one workload: our fastest GICP-class configuration (any backend, then native only) against
+    small_gicp VGICP."""
+    if not (_ok(by, "sg/VGICP") and _ok(by, "sg/GICP")):
+        return []
+    vg = by["sg/VGICP"]
+    thr_t = max(err["sg/VGICP"][0], err["sg/GICP"][0]) + ACC_TOL_T
+    thr_r = max(err["sg/VGICP"][1], err["sg/GICP"][1]) + ACC_TOL_R
+    cands = [m for m in ms if m.key.startswith("ours/") and m.failed is None and m.samples
+             and err[m.key][0] <= thr_t and err[m.key][1] <= thr_r]
+    rows = []
+    for scope, pool in (("any backend", cands), ("native only", [m for m in cands if "/native/" in m.key])):
+        if not pool:
+            rows.append([tag, scope, f"<= {thr_t:.4f} m / {thr_r:.4f} deg", "none qualifies", "-", "-",
+                         fmt_ms(vg.total()), "-", "-", "MISS (no GICP-class configuration)"])
+            continue
+        best = min(pool, key=lambda m: m.total())
+        ratio = best.total() / vg.total()
+        et, er = err[best.key]
+        rows.append([tag, scope, f"<= {thr_t:.4f} m / {thr_r:.4f} deg",
+                     f"{best.group}: {best.label}", f"{_fe(et)} / {_fe(er)}",
+                     f"{fmt_ms(best.med('prep'))} + {fmt_ms(best.med('reg'))}",
+                     f"{fmt_ms(vg.med('prep'))} + {fmt_ms(vg.med('reg'))}",
+                     f"{best.best() / vg.best():.2f}x", f"{best.med('reg') / vg.med('reg'):.2f}x",
+                     f"{verdict(ratio, TARGET_3)} ({ratio:.2f}x)"])
+    return rows
+
+
+def _target1_table(out: Output, rows: list[list[str]]) -> None:
+    """The table of target (1), one row per workload."""
+    out.table(f"Target (1): our native point_to_plane (trim 0.9 + Huber) reg <= {TARGET_1:.1f}x Open3D legacy "
+              "point-to-plane reg, at equal or better accuracy",
+              ["workload", "pair", "reg ms ours / O3D", "ratio", "best-run ratio", "err t [m] ours / O3D",
+               "err r [deg] ours / O3D", "prep+reg ms ours / O3D", "verdict"], rows,
+              caption=f"equal accuracy: both errors <= Open3D's + {ACC_TOL_T * 1e3:g} mm / {ACC_TOL_R:g} deg. "
+                      "On lidar-* the reference pose itself is uncertain by ~0.2 deg (see the docstring). "
+                      "Verdicts on the median ratio; best-run ratio = fastest run / fastest run (robust to load).")
+
+
+def _target2_table(out: Output, rows: list[list[str]]) -> None:
+    """The table of target (2), one row per workload and backend configuration."""
+    out.table(f"Target (2): backend reg <= {TARGET_2:.2f}x the same library calls made directly on our prepared inputs",
+              ["workload", "backend variant", "backend reg ms", "of which run_level", "of which diag",
+               "direct ms", "ratio", "best-run ratio", "dT backend vs direct", "verdict"], rows,
+              caption="backend reg = ICP.register - our preparation (includes the diagnostics at the final pose); "
+                      "direct = the backend's library calls alone (PointCloud construction included).")
+
+
+def _target3_table(out: Output, rows: list[list[str]]) -> None:
+    """The table of target (3), two rows (any backend, native only) per workload."""
+    out.table(f"Target (3): fastest GICP-class configuration of ours (prep + reg) <= {TARGET_3:.1f}x small_gicp VGICP",
+              ["workload", "scope", "GICP-class (err t / r)", "fastest qualifying", "its err t / r",
+               "its prep + reg ms", "VGICP prep + reg ms", "best-run ratio", "reg-only ratio", "verdict"],
+              rows,
+              caption=f"GICP-class: both errors <= the worse of small_gicp GICP's and VGICP's + "
+                      f"{ACC_TOL_T * 1e3:g} mm / {ACC_TOL_R:g} deg on that workload. Verdict on prep + reg "
+                      "(VGICP's voxel map is in its prep).")
+
+
+def _target_verdicts(out: Output, t1_rows: list, t2_rows: list, t3_rows: list) -> None:
+    """One note per target: how many rows pass, and the overall verdict (target (3): the "any backend" rows)."""
+    for title, rows in (("(1)", t1_rows), ("(2)", t2_rows), ("(3)", [r for r in t3_rows if r[1] == "any backend"])):
+        n_pass = sum(r[-1].startswith("PASS") for r in rows)
+        overall = "PASS" if rows and n_pass == len(rows) else "MISS"
+        out.note(f"target {title}: {n_pass}/{len(rows)} rows PASS -> {overall}")
+
+
+def report(out: Output, wls: list[Workload], methods: dict[str, list[Method]]) -> None:
+    """Print one table per workload, then the three target tables and their overall verdicts."""
     t1_rows, t2_rows, t3_rows = [], [], []
     for wl in wls:
         ms = methods[f"{wl.name}|{wl.init_name}"]
         by = {m.key: m for m in ms}
         err = {m.key: _errors(m, wl) for m in ms}
-        rows = []
-        for m in ms:
-            if m.failed is not None:
-                rows.append([m.group, m.label, "-", "-", "-", "-", "-", "-", "-", "-", "-", "failed: " + m.failed])
-                continue
-            f = m.first
-            pts = f"{f.n_src if f.n_src is not None else '-'} / {f.n_tgt if f.n_tgt is not None else '-'}"
-            et, er = err[m.key]
-            rows.append([m.group, m.label, fmt_ms(m.med("prep")), fmt_ms(m.med("reg")), fmt_ms(m.med("loop")),
-                         fmt_ms(m.med("diag")), fmt_ms(m.total()), "-" if f.iters is None else str(f.iters),
-                         _fe(et), _fe(er), pts, f.note])
-        ie = pose_error(wl.init, wl.T_ref)
-        out.table(f"{wl.name}, init {wl.init_name} (init error {ie[0]:.3f} m / {ie[1]:.3f} deg)",
-                  ["group", "method", "prep ms", "reg ms", "loop ms", "diag ms", "total ms", "iters", "err t [m]",
-                   "err r [deg]", "pts src / tgt", "stop / note"], rows,
-                  caption="medians over repeats; reg = total - prep; loop and diag are parts of reg (ours only); "
-                          "errors and iterations of the warm-up run.")
+        _workload_table(out, wl, ms, err)
         tag = f"{wl.name} {wl.init_name}"
-
-        def ok(k: str, by=by) -> bool:
-            return k in by and by[k].failed is None and bool(by[k].samples)
-
-        # (1)
-        if ok(TRIM_HUBER) and ok("o3d/point_to_plane"):
-            a, b = by[TRIM_HUBER], by["o3d/point_to_plane"]
-            ratio = a.med("reg") / b.med("reg")
-            rmin = a.best("reg") / b.best("reg")
-            (ta, ra), (tb, rb) = err[TRIM_HUBER], err["o3d/point_to_plane"]
-            acc = bool(ta <= tb + ACC_TOL_T and ra <= rb + ACC_TOL_R)
-            v = "PASS" if ratio <= TARGET_1 and acc else "MISS"
-            why = [] if v == "PASS" else (["time"] if ratio > TARGET_1 else []) + ([] if acc else ["accuracy"])
-            t1_rows.append([tag, "trim+huber vs Open3D p2plane", f"{fmt_ms(a.med('reg'))} / {fmt_ms(b.med('reg'))}",
-                            f"{ratio:.2f}x", f"{rmin:.2f}x", f"{_fe(ta)} / {_fe(tb)}", f"{_fe(ra)} / {_fe(rb)}",
-                            f"{fmt_ms(a.total())} / {fmt_ms(b.total())}",
-                            f"{v} ({ratio:.2f}x{', ' + ' + '.join(why) if why else ''})"])
-        # (2)
-        pairs2 = [(f"ours/{b_}/{v_}", f"ref/{b_}/{v_}", f"{b_} {v_}")
-                  for b_ in ("open3d", "open3d_tensor", "small_gicp") for v_ in VARIANTS]
-        pairs2.append(("ours/small_gicp/vgicp", "ref/small_gicp/gicp-vgicp", "small_gicp gicp (VGICP)"))
-        for ko, kr, name in pairs2:
-            if True:
-                if not (ok(ko) and ok(kr)):
-                    continue
-                a, b = by[ko], by[kr]
-                ratio = a.med("reg") / b.med("reg")
-                rmin = a.best("reg") / b.best("reg")
-                dt_, dr_ = pose_error(a.first.T, b.first.T) if np.all(np.isfinite(a.first.T)) else (np.nan, np.nan)
-                t2_rows.append([tag, name, fmt_ms(a.med("reg")), fmt_ms(a.med("loop")),
-                                fmt_ms(a.med("diag")), fmt_ms(b.med("reg")), f"{ratio:.2f}x", f"{rmin:.2f}x",
-                                f"{dt_:.1e} m / {dr_:.1e} deg", f"{verdict(ratio, TARGET_2)} ({ratio:.2f}x)"])
-        # (3)
-        if ok("sg/VGICP") and ok("sg/GICP"):
-            vg = by["sg/VGICP"]
-            thr_t = max(err["sg/VGICP"][0], err["sg/GICP"][0]) + ACC_TOL_T
-            thr_r = max(err["sg/VGICP"][1], err["sg/GICP"][1]) + ACC_TOL_R
-            cands = [m for m in ms if m.key.startswith("ours/") and m.failed is None and m.samples
-                     and err[m.key][0] <= thr_t and err[m.key][1] <= thr_r]
-            for scope, pool in (("any backend", cands), ("native only", [m for m in cands if "/native/" in m.key])):
-                if not pool:
-                    t3_rows.append([tag, scope, f"<= {thr_t:.4f} m / {thr_r:.4f} deg", "none qualifies", "-", "-",
-                                    fmt_ms(vg.total()), "-", "-", "MISS (no GICP-class configuration)"])
-                    continue
-                best = min(pool, key=lambda m: m.total())
-                ratio = best.total() / vg.total()
-                et, er = err[best.key]
-                t3_rows.append([tag, scope, f"<= {thr_t:.4f} m / {thr_r:.4f} deg",
-                                f"{best.group}: {best.label}", f"{_fe(et)} / {_fe(er)}",
-                                f"{fmt_ms(best.med('prep'))} + {fmt_ms(best.med('reg'))}",
-                                f"{fmt_ms(vg.med('prep'))} + {fmt_ms(vg.med('reg'))}",
-                                f"{best.best() / vg.best():.2f}x", f"{best.med('reg') / vg.med('reg'):.2f}x",
-                                f"{verdict(ratio, TARGET_3)} ({ratio:.2f}x)"])
-
-    out.table(f"Target (1): our native point_to_plane (trim 0.9 + Huber) reg <= {TARGET_1:.1f}x Open3D legacy "
-              "point-to-plane reg, at equal or better accuracy",
-              ["workload", "pair", "reg ms ours / O3D", "ratio", "best-run ratio", "err t [m] ours / O3D",
-               "err r [deg] ours / O3D", "prep+reg ms ours / O3D", "verdict"], t1_rows,
-              caption=f"equal accuracy: both errors <= Open3D's + {ACC_TOL_T * 1e3:g} mm / {ACC_TOL_R:g} deg. "
-                      "On lidar-* the reference pose itself is uncertain by ~0.2 deg (see the docstring). "
-                      "Verdicts on the median ratio; best-run ratio = fastest run / fastest run (robust to load).")
-    out.table(f"Target (2): backend reg <= {TARGET_2:.2f}x the same library calls made directly on our prepared inputs",
-              ["workload", "backend variant", "backend reg ms", "of which run_level", "of which diag",
-               "direct ms", "ratio", "best-run ratio", "dT backend vs direct", "verdict"], t2_rows,
-              caption="backend reg = ICP.register - our preparation (includes the diagnostics at the final pose); "
-                      "direct = the backend's library calls alone (PointCloud construction included).")
-    out.table(f"Target (3): fastest GICP-class configuration of ours (prep + reg) <= {TARGET_3:.1f}x small_gicp VGICP",
-              ["workload", "scope", "GICP-class (err t / r)", "fastest qualifying", "its err t / r",
-               "its prep + reg ms", "VGICP prep + reg ms", "best-run ratio", "reg-only ratio", "verdict"],
-              t3_rows,
-              caption=f"GICP-class: both errors <= the worse of small_gicp GICP's and VGICP's + "
-                      f"{ACC_TOL_T * 1e3:g} mm / {ACC_TOL_R:g} deg on that workload. Verdict on prep + reg "
-                      "(VGICP's voxel map is in its prep).")
-    for title, rows in (("(1)", t1_rows), ("(2)", t2_rows), ("(3)", [r for r in t3_rows if r[1] == "any backend"])):
-        n_pass = sum(r[-1].startswith("PASS") for r in rows)
-        overall = "PASS" if rows and n_pass == len(rows) else "MISS"
-        out.note(f"target {title}: {n_pass}/{len(rows)} rows PASS -> {overall}")
+        t1_rows += _target1_rows(tag, by, err)
+        t2_rows += _target2_rows(tag, by)
+        t3_rows += _target3_rows(tag, ms, by, err)
+    _target1_table(out, t1_rows)
+    _target2_table(out, t2_rows)
+    _target3_table(out, t3_rows)
+    _target_verdicts(out, t1_rows, t2_rows, t3_rows)
 
 
 # ============================================================================= main

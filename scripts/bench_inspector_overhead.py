@@ -59,8 +59,8 @@ from _bench_common import Output, environment, interleaved, med, pct, verdict
 
 from registration import ICP, lie, resolve_config
 from registration.icp.hooks import IterationState, NullInspector
-from registration.icp.loop import _translation
 from registration.io import load_cloud, read_carmen, read_relations, scan_to_cloud
+from registration.preprocess import translation as _translation
 
 REPO = Path(__file__).resolve().parents[1]
 ACES_LOG = REPO / "registration/resources/data/carmen-2d/aces.clf.bz2"

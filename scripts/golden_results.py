@@ -24,6 +24,7 @@ import argparse
 import math
 import pickle
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -98,12 +99,8 @@ def _perturb(rng, d: int, t: float, r_deg: float) -> np.ndarray:
     return lie.exp(np.concatenate([v, a]))
 
 
-def capture() -> dict:
-    import registration as reg
-    from registration import ICP, lie, resolve_config
-    from registration.io import load_cloud, read_carmen, read_relations, scan_to_cloud
-
-    out: dict = {}
+def _recorder(out: dict) -> Callable:
+    """A ``run(key, fn, fields)`` that stores ``fields(fn())`` under ``key`` in ``out``, or the error it raised."""
 
     def run(key, fn, fields=_fields):
         try:
@@ -111,7 +108,38 @@ def capture() -> dict:
         except Exception as exc:  # noqa: BLE001 - an error is a result too, compared by message
             out[key] = {"error": f"{type(exc).__name__}: {exc}"}
 
-    # --- 2D: ACES pairs from odometry, every 2D preset and variant
+    return run
+
+
+_CONFIGS_2D = {
+    "scan2d_robust": dict(config="scan2d_robust"),
+    "lesson_2d": dict(config="lesson_2d"),
+    "c2f": dict(config="scan2d_coarse_to_fine"),
+    "trimmed": dict(config="trimmed_partial_overlap"),
+    "p2p": dict(variant="point_to_point"),
+    "gicp2d": dict(variant="gicp"),
+    "p2l_none": dict(variant="point_to_line", kernel="none"),
+    "projective": dict(variant="point_to_line", correspondence="projective"),
+    "tukey": dict(variant="point_to_line", kernel="tukey"),
+    "gm_mutual": dict(variant="point_to_line", kernel="geman_mcclure", mutual=True),
+    "welsch_gate": dict(variant="point_to_line", kernel="welsch", normal_gate_deg=30.0),
+    "huber_fixed": dict(variant="point_to_point", kernel="huber", kernel_scale=0.05),
+}
+
+_PRESETS_3D = [
+    ("point_to_plane", {}), ("point_to_plane_robust", {}), ("gicp", {}), ("lidar_fast", {}),
+    ("lidar_vgicp", {}),
+    ("point_to_plane", {"backend": "open3d"}), ("point_to_plane", {"backend": "open3d_tensor", "threads": 1}),
+    ("point_to_plane", {"backend": "small_gicp", "kernel": "none"}), ("gicp", {"backend": "open3d"}),
+    ("gicp", {"backend": "small_gicp"}),
+]
+
+
+def _aces_pairs() -> list[tuple]:
+    """(source, target, odometry guess) of the ACES scan pairs used by the 2D blocks."""
+    from registration import lie
+    from registration.io import read_carmen, read_relations, scan_to_cloud
+
     scans = read_carmen(_data("carmen-2d/aces.clf.bz2"))
     rels = [r for r in read_relations(_data("carmen-2d/aces.relations")) if r.t2 - r.t1 <= 5.0][::60]
     stamps = np.array([s.timestamp for s in scans])
@@ -120,23 +148,22 @@ def capture() -> dict:
         i, j = int(np.argmin(abs(stamps - r.t1))), int(np.argmin(abs(stamps - r.t2)))
         T0 = lie.inverse(scans[i].T_world_laser) @ scans[j].T_world_laser
         pairs.append((scan_to_cloud(scans[j]), scan_to_cloud(scans[i]), T0))
-    configs_2d = {
-        "scan2d_robust": dict(config="scan2d_robust"),
-        "lesson_2d": dict(config="lesson_2d"),
-        "c2f": dict(config="scan2d_coarse_to_fine"),
-        "trimmed": dict(config="trimmed_partial_overlap"),
-        "p2p": dict(variant="point_to_point"),
-        "gicp2d": dict(variant="gicp"),
-        "p2l_none": dict(variant="point_to_line", kernel="none"),
-        "projective": dict(variant="point_to_line", correspondence="projective"),
-        "tukey": dict(variant="point_to_line", kernel="tukey"),
-        "gm_mutual": dict(variant="point_to_line", kernel="geman_mcclure", mutual=True),
-        "welsch_gate": dict(variant="point_to_line", kernel="welsch", normal_gate_deg=30.0),
-        "huber_fixed": dict(variant="point_to_point", kernel="huber", kernel_scale=0.05),
-    }
-    for name, kw in configs_2d.items():
+    return pairs
+
+
+def _capture_aces(run, pairs) -> None:
+    """2D: the ACES pairs from odometry under every 2D preset and variant."""
+    import registration as reg
+
+    for name, kw in _CONFIGS_2D.items():
         for k, (s, t, T0) in enumerate(pairs):
             run(("aces", name, k), lambda s=s, t=t, T0=T0, kw=kw: reg.align(s, t, init=T0, **kw))
+
+
+def _capture_synthetic_2d(run) -> None:
+    """2D: the lesson's synthetic curve under each variant, and a corridor with Tikhonov and with a prior pose."""
+    import registration as reg
+    from registration import lie
 
     # the lesson's synthetic curve
     tt = np.linspace(0.0, 2.0 * np.pi, 300, endpoint=False)
@@ -155,38 +182,44 @@ def capture() -> dict:
     run(("corridor", "tikhonov"), lambda: reg.align(c_src, corridor, variant="point_to_line", tikhonov=1e-3))
     run(("corridor", "prior"), lambda: reg.align(c_src, corridor, variant="point_to_line",
                                                  prior_pose=np.eye(3), prior_information=np.eye(3) * 10.0))
-    # an inspector that counts what it is handed
-    class Counter:
-        def __init__(self):
-            self.n = 0
 
-        def on_level(self, *a, **k):
-            self.n += 1000
 
-        def on_iteration(self, state):
-            self.n += 1
+class _Counter:
+    """An inspector that counts what it is handed (levels x 1000, iterations x 1, results x 10**6)."""
 
-        def on_result(self, result):
-            self.n += 10**6
+    def __init__(self):
+        self.n = 0
 
-    cnt = Counter()
+    def on_level(self, *a, **k):
+        self.n += 1000
+
+    def on_iteration(self, state):
+        self.n += 1
+
+    def on_result(self, result):
+        self.n += 10**6
+
+
+def _capture_inspector(run, out: dict, pairs) -> None:
+    """2D: the first ACES pair with a counting inspector; stores the result and the count."""
+    import registration as reg
+
+    cnt = _Counter()
     s, t, T0 = pairs[0]
     run(("inspector", "p2l"), lambda: reg.align(s, t, init=T0, config="scan2d_coarse_to_fine", inspector=cnt))
     out[("inspector", "count")] = cnt.n
 
-    # --- 3D: the lidar pair from perturbed guesses, every preset on every backend
+
+def _capture_lidar(run) -> tuple:
+    """3D: the lidar pair from perturbed guesses, every preset on every backend; returns (source, target, guesses)."""
+    import registration as reg
+    from registration.io import load_cloud
+
     ls, lt = load_cloud(_data("lidar-pair/source.ply")), load_cloud(_data("lidar-pair/target.ply"))
     T_truth = np.loadtxt(_data("lidar-pair/T_target_source.txt"))
     rng = np.random.default_rng(11)
     guesses = [T_truth @ _perturb(rng, 3, 0.3, 6.0) for _ in range(3)]
-    presets_3d = [
-        ("point_to_plane", {}), ("point_to_plane_robust", {}), ("gicp", {}), ("lidar_fast", {}),
-        ("lidar_vgicp", {}),
-        ("point_to_plane", {"backend": "open3d"}), ("point_to_plane", {"backend": "open3d_tensor", "threads": 1}),
-        ("point_to_plane", {"backend": "small_gicp", "kernel": "none"}), ("gicp", {"backend": "open3d"}),
-        ("gicp", {"backend": "small_gicp"}),
-    ]
-    for name, kw in presets_3d:
+    for name, kw in _PRESETS_3D:
         for k, G in enumerate(guesses):
             run(("lidar", name, tuple(sorted(kw.items())), k),
                 lambda G=G, name=name, kw=kw: reg.align(ls, lt, init=G, config=name, **kw))
@@ -203,11 +236,23 @@ def capture() -> dict:
     for kern in ("cauchy", "geman_mcclure", "welsch"):
         run(("lidar", "tensor", kern), lambda kern=kern: reg.align(ls, lt, init=guesses[1], config="point_to_plane",
                                                                    backend="open3d_tensor", kernel=kern, threads=1))
-    # bunny pair (object scale)
+    return ls, lt, guesses
+
+
+def _capture_bunny(run) -> None:
+    """3D: the bunny pair (object scale) under the partial-overlap preset and point-to-point."""
+    import registration as reg
+    from registration.io import load_cloud
+
     b0, b4 = load_cloud(_data("bunny-pcl/bun0.pcd")), load_cloud(_data("bunny-pcl/bun4.pcd"))
     run(("bunny", "partial_overlap_3d"), lambda: reg.align(b0, b4, config="partial_overlap_3d"))
     run(("bunny", "p2p"), lambda: reg.align(b0, b4, variant="point_to_point", max_correspondence_distance=0.02))
-    # simulated pair with range-image correspondences
+
+
+def _capture_simulated(run) -> None:
+    """3D: a simulated pair with range-image and kd-tree correspondences, and through a reused ``ICP``."""
+    import registration as reg
+    from registration import ICP, resolve_config
     from registration.simulate import lidar_pair
 
     sim = lidar_pair(seed=1, beams=32, cols=900)
@@ -219,7 +264,9 @@ def capture() -> dict:
     icp = ICP(resolve_config(variant="point_to_plane", voxel_size=0.5))
     run(("sim", "reused-icp"), lambda: icp.register(reg.Cloud(s_sim), reg.Cloud(t_sim)))
 
-    # --- study diagnostics at fixed poses
+
+def _diagnose_fn() -> Callable:
+    """``diagnose(source, target, T, config)``: the public function, or the studies' helper before it existed."""
     try:
         from registration import diagnose as new_diag  # the public function
 
@@ -227,6 +274,14 @@ def capture() -> dict:
             return new_diag(s, t, T, config=cfg)
     except ImportError:  # before it existed: the studies' helper
         from registration.studies.harness import diagnose_at as diag_fn
+    return diag_fn
+
+
+def _capture_diagnostics(run, ls, lt, guesses, pairs) -> None:
+    """The study diagnostics at fixed poses: the lidar guesses (rotations made proper) and the first ACES pairs."""
+    from registration import resolve_config
+
+    diag_fn = _diagnose_fn()
     dcfg = resolve_config(variant="point_to_plane", max_correspondence_distance=1.0, kernel="none")
     for k, G in enumerate(guesses):
         U, _, Vt = np.linalg.svd(G[:3, :3])  # the reference pose file carries 7 digits: a proper rotation first
@@ -236,48 +291,79 @@ def capture() -> dict:
     dcfg2 = resolve_config(config="scan2d_robust")
     for k, (s, t, T0) in enumerate(pairs[:4]):
         run(("diag2d", k), lambda s=s, t=t, T0=T0: diag_fn(s, t, T0, dcfg2), _diag_fields)
+
+
+def capture() -> dict:
+    """Run the whole matrix: 2D ACES, synthetic 2D, inspector, 3D lidar, bunny, simulated, diagnostics."""
+    out: dict = {}
+    run = _recorder(out)
+    pairs = _aces_pairs()
+    _capture_aces(run, pairs)
+    _capture_synthetic_2d(run)
+    _capture_inspector(run, out, pairs)
+    ls, lt, guesses = _capture_lidar(run)
+    _capture_bunny(run)
+    _capture_simulated(run)
+    _capture_diagnostics(run, ls, lt, guesses, pairs)
     return out
 
 
+def _close_dict(a: dict, b: dict, key, path, bad: list) -> None:
+    """Compare two dicts key by key; a key on one side only is a difference."""
+    for k in sorted(set(a) | set(b), key=str):
+        if k not in a or k not in b:
+            bad.append(f"{key} {path}/{k}: missing on one side")
+            continue
+        _close(a[k], b[k], key, f"{path}/{k}", bad)
+
+
+def _close_seq(a, b, key, path, bad: list) -> None:
+    """Compare two lists / tuples element by element, after their lengths."""
+    if len(a) != len(b):
+        bad.append(f"{key} {path}: length {len(a)} != {len(b)}")
+        return
+    for i, (x, y) in enumerate(zip(a, b, strict=True)):
+        _close(x, y, key, f"{path}[{i}]", bad)
+
+
+def _close_array(a, b, key, path, bad: list) -> None:
+    """Compare two arrays: poses (``/T``) to 1e-9 absolute, others to ``1e-9 * max(|a|, 1e-3)``; NaN equals NaN."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape != b.shape:
+        bad.append(f"{key} {path}: shape {a.shape} != {b.shape}")
+        return
+    tol = 1e-9 if path.endswith("/T") else 1e-9 * np.maximum(np.abs(a), 1e-3)
+    both_nan = np.isnan(a) & np.isnan(b)
+    same_inf = np.isinf(a) & (a == b)
+    diff = np.where(both_nan | same_inf, 0.0, np.abs(a - b))
+    if not np.all(diff <= tol):
+        bad.append(f"{key} {path}: max diff {np.nanmax(diff):.3g}")
+
+
+def _close_float(a, b, key, path, bad: list) -> None:
+    """Compare two floats to ``1e-9 * max(|a|, 1e-3)``; NaN equals NaN, None equals only None."""
+    if a is None or b is None:
+        if a is not b:
+            bad.append(f"{key} {path}: {a} != {b}")
+        return
+    fa, fb = float(a), float(b)
+    if (math.isnan(fa) and math.isnan(fb)) or fa == fb:
+        return
+    if not abs(fa - fb) <= 1e-9 * max(abs(fa), 1e-3):
+        bad.append(f"{key} {path}: {fa!r} != {fb!r}")
+
+
 def _close(a, b, key, path, bad: list) -> None:
+    """Append to ``bad`` every difference between ``a`` and ``b``, dispatching on their types."""
     if isinstance(a, dict) and isinstance(b, dict):
-        for k in sorted(set(a) | set(b), key=str):
-            if k not in a or k not in b:
-                bad.append(f"{key} {path}/{k}: missing on one side")
-                continue
-            _close(a[k], b[k], key, f"{path}/{k}", bad)
-        return
-    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
-        if len(a) != len(b):
-            bad.append(f"{key} {path}: length {len(a)} != {len(b)}")
-            return
-        for i, (x, y) in enumerate(zip(a, b, strict=True)):
-            _close(x, y, key, f"{path}[{i}]", bad)
-        return
-    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
-        a, b = np.asarray(a, float), np.asarray(b, float)
-        if a.shape != b.shape:
-            bad.append(f"{key} {path}: shape {a.shape} != {b.shape}")
-            return
-        tol = 1e-9 if path.endswith("/T") else 1e-9 * np.maximum(np.abs(a), 1e-3)
-        both_nan = np.isnan(a) & np.isnan(b)
-        same_inf = np.isinf(a) & (a == b)
-        diff = np.where(both_nan | same_inf, 0.0, np.abs(a - b))
-        if not np.all(diff <= tol):
-            bad.append(f"{key} {path}: max diff {np.nanmax(diff):.3g}")
-        return
-    if isinstance(a, float) or isinstance(b, float):
-        if a is None or b is None:
-            if a is not b:
-                bad.append(f"{key} {path}: {a} != {b}")
-            return
-        fa, fb = float(a), float(b)
-        if (math.isnan(fa) and math.isnan(fb)) or fa == fb:
-            return
-        if not abs(fa - fb) <= 1e-9 * max(abs(fa), 1e-3):
-            bad.append(f"{key} {path}: {fa!r} != {fb!r}")
-        return
-    if a != b:
+        _close_dict(a, b, key, path, bad)
+    elif isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        _close_seq(a, b, key, path, bad)
+    elif isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        _close_array(a, b, key, path, bad)
+    elif isinstance(a, float) or isinstance(b, float):
+        _close_float(a, b, key, path, bad)
+    elif a != b:
         bad.append(f"{key} {path}: {a!r} != {b!r}")
 
 

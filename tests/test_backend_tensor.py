@@ -43,6 +43,7 @@ def _errors_from_guesses(lidar, voxel, **kw):
 
 
 # --------------------------------------------------------------------------- real lidar
+@pytest.mark.slow
 def test_lidar_pair_from_perturbed_guesses(lidar):
     """12 guesses up to 0.5 m / 10 deg off, pyramid 1.0 / 0.5 / 0.25 m: all within 5 cm and 0.5 deg."""
     for et, er, r in _errors_from_guesses(lidar, PYRAMID, **FIXED):
@@ -51,6 +52,7 @@ def test_lidar_pair_from_perturbed_guesses(lidar):
         assert {h.level for h in r.history} == {0, 1, 2}
 
 
+@pytest.mark.slow
 def test_single_level_is_not_enough(lidar):
     """The same guesses at 0.25 m only: 7 of 12 end in a local optimum ~0.9 deg off (measured), so the
     pyramid is what makes the test above pass; the successes are as accurate."""
@@ -60,6 +62,7 @@ def test_single_level_is_not_enough(lidar):
     assert all(er < 0.25 for (_, er, _), good in zip(res, ok, strict=True) if good)
 
 
+@pytest.mark.slow
 def test_once_estimated_scale_is_capped_at_a_fifth_of_the_voxel(lidar, monkeypatch):
     """kernel_scale=None: Open3D keeps one kernel for the pyramid, so the MAD scale is estimated once at
     the initial pose (0.18-0.59 m here, measuring the initial error) and capped at finest voxel / 5.
@@ -123,6 +126,7 @@ def test_recovers_known_pose(corner, variant, voxel):
     assert_complete(r)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kernel", ["huber", "cauchy", "geman_mcclure", "tukey", "welsch"])
 def test_kernels_are_ours(corner, kernel):
     """With a fixed scale, Open3D's tensor kernels reach our IRLS fixed point (GMLoss(c^2), and Welsch

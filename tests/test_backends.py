@@ -300,6 +300,7 @@ def test_lidar_pair(lidar, backend, variant):
     [(b, v) for b in ("native", "open3d", "small_gicp", "open3d_tensor") for v in ("point_to_plane", "gicp")
      if not (b == "open3d_tensor" and v == "gicp")],  # Open3D 0.20's tensor pipeline has no GICP
 )
+@pytest.mark.slow
 def test_lidar_pair_from_perturbed_guesses_on_every_backend(lidar, backend, variant):
     """12 fixed-seed guesses up to 0.5 m / 10 deg off, each backend's recommended defaults, voxel pyramid
     1 / 0.5 / 0.25 m: within 5 cm and 0.5 deg, converged; swapping source and target gives the inverse.

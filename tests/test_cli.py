@@ -33,6 +33,7 @@ def assert_clean_error(p, code=2, needle=""):
     assert needle in lines[0], lines[0]
 
 
+@pytest.mark.slow
 def test_align_two_aces_scans_against_the_relation(tmp_path, data_dir):
     log = data_dir / "carmen-2d" / "aces.clf.bz2"
     rel = next(r for r in read_relations(data_dir / "carmen-2d" / "aces.relations") if r.t2 - r.t1 <= 5)
@@ -119,6 +120,7 @@ def test_bad_init_and_config_exit_2(tmp_path):
     assert_clean_error(run("align", good, good, "--config", tmp_path / "c.yaml"), 2, "kernal: unknown key")
 
 
+@pytest.mark.slow
 def test_log_without_scan_selector(data_dir):
     log = data_dir / "carmen-2d" / "aces.clf.bz2"
     assert_clean_error(run("align", log, f"{log}#0"), 2, "pick one")
@@ -159,6 +161,7 @@ def test_flags_win_over_yaml_which_wins_over_defaults(tmp_path):
     assert cfg["translation_tolerance"] == 1e-4  # the schema default
 
 
+@pytest.mark.slow
 def test_choose_and_auto(tmp_path, data_dir):
     b0, b4 = data_dir / "bunny-pcl" / "bun0.pcd", data_dir / "bunny-pcl" / "bun4.pcd"
     p = run("choose", b0, b4, "--json")
@@ -198,6 +201,7 @@ def test_3d_file_pair_with_voxel_pyramid_flag(data_dir, tmp_path):
     assert doc["n_dropped_source"] >= 5107
 
 
+@pytest.mark.slow
 def test_ranges_csv_scans_with_an_angle_spec(tmp_path, data_dir):
     scans = read_carmen(data_dir / "carmen-2d" / "aces.clf.bz2")
     f = tmp_path / "scans.csv"
@@ -221,6 +225,7 @@ def test_output_file_has_ordinary_permissions(tmp_path):
     assert out.stat().st_mode & 0o044  # readable by group/others under the usual umask
 
 
+@pytest.mark.slow
 def test_rerun_plot_and_plot_command(tmp_path, data_dir):
     log = data_dir / "carmen-2d" / "aces.clf.bz2"
     rrd, png, out, png2 = tmp_path / "r.rrd", tmp_path / "a.png", tmp_path / "r.json", tmp_path / "b.png"

@@ -12,6 +12,7 @@ def aces(data_dir):
     return data_dir / "carmen-2d" / "aces.clf.bz2", data_dir / "carmen-2d" / "aces.relations"
 
 
+@pytest.mark.slow
 def test_recommended_2d_config_meets_the_aces_targets(aces):
     """All 695 relations with t2 - t1 <= 5 s, initialised from odometry, recommended config."""
     log, rel = aces
@@ -26,6 +27,7 @@ def test_recommended_2d_config_meets_the_aces_targets(aces):
     assert s["converged"] >= 0.95 * s["relations"]
 
 
+@pytest.mark.slow
 def test_variant_defaults_are_the_recommended_config(aces):
     """Naming only the variant gives the same result as the recommended preset."""
     log, rel = aces
@@ -34,6 +36,7 @@ def test_variant_defaults_are_the_recommended_config(aces):
     assert a["trans_mean_m"] == pytest.approx(b["trans_mean_m"], rel=1e-9)
 
 
+@pytest.mark.slow
 def test_plain_point_to_line_is_worse_than_robust(aces):
     log, rel = aces
     plain = evaluate_relations(log, rel, variant="point_to_line", kernel="none", limit=300).summary()

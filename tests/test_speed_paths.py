@@ -101,6 +101,7 @@ def test_kernel_scale_floor():
     assert kernel_scale_floor(fixed, 0.25) == (0.002, 0.002)
 
 
+@pytest.mark.slow
 def test_annealed_floor_converges_faster_to_the_same_pose():
     """Simulated 64-beam pair, 1 m / 2 deg from the truth, point-to-plane + trimming + Huber at 0.25 m.
 

@@ -55,6 +55,7 @@ def test_perturbations_have_the_level_magnitudes_and_are_seeded():
         assert not np.array_equal(D, perturbation(dim, lv, run_seed(1, "a", "b")))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("which", ["2d", "3d"])
 def test_reduced_study_end_to_end(request, which):
     df, out = request.getfixturevalue(f"study_{which}")
@@ -94,6 +95,7 @@ def test_backend_failures_are_recorded_not_raised(study_3d):
     assert (df[df["method"] == "ours-gicp-o3d"]["status"] == "ok").all()
 
 
+@pytest.mark.slow
 def test_rerun_with_the_same_seed_gives_the_same_errors(study_2d, tmp_path):
     df, _ = study_2d
     again = run_study(STUDIES / "aces_2d.yaml", tmp_path, limit=1, workers=1, progress=False)
@@ -121,6 +123,7 @@ def _small_study(tmp_path: Path) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_an_interrupted_study_resumes_without_repeating_runs(tmp_path):
     path, out = _small_study(tmp_path), tmp_path / "out"
     first = run_study(path, out, limit=1, workers=1, progress=False)
@@ -140,6 +143,7 @@ def test_an_interrupted_study_resumes_without_repeating_runs(tmp_path):
     pd.testing.assert_frame_equal(_comparable(again), _comparable(full))
 
 
+@pytest.mark.slow
 def test_process_pool_and_dask_cluster_give_identical_tables(study_3d, tmp_path):
     distributed = pytest.importorskip("dask.distributed")
     df, _ = study_3d
@@ -175,6 +179,7 @@ def load_study_text(text: str):
         return load_study(p)
 
 
+@pytest.mark.slow
 def test_sequence_on_50_aces_scans_writes_trajectories_evo_reads(tmp_path):
     from evo.tools import file_interface
 
@@ -338,6 +343,7 @@ def _crash_on_two(spec: dict) -> dict:
     return {"run_id": spec["run_id"], "spec_hash": spec["spec_hash"], "order": spec["order"], "status": "ok"}
 
 
+@pytest.mark.slow
 def test_a_run_that_kills_its_worker_is_recorded_as_crashed():
     specs = [{"run_id": str(i), "spec_hash": spec_hash(i), "order": [i]} for i in range(3)]
     rows = []

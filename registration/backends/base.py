@@ -34,6 +34,7 @@ from ..correspondences import Matcher
 from ..icp.hooks import Inspector
 from ..icp.multiscale import Level
 from ..preprocess import CentredFrame, FeatureNeeds, features, stride, voxel_downsample
+from ..registry import Described
 from ..types import Cloud, IterationRecord, RegistrationError, StopReason
 
 if TYPE_CHECKING:
@@ -43,6 +44,7 @@ if TYPE_CHECKING:
 __all__ = [
     "Backend",
     "BackendBase",
+    "Prior",
     "GaussNewtonSystem",
     "LevelBackend",
     "LevelClouds",
@@ -213,8 +215,9 @@ class Pyramid:
     def _voxel_level(self, voxel: float | None) -> tuple[PreparedCloud, PreparedCloud]:
         if voxel not in self._by_voxel:
             pair = []
-            for role, cloud, normals in (("source", self.source, self._normals[0]),
-                                         ("target", self.target, self._normals[1])):
+            roles: tuple[tuple[Role, Cloud, bool], ...] = (("source", self.source, self._normals[0]),
+                                                           ("target", self.target, self._normals[1]))
+            for role, cloud, normals in roles:
                 c = cloud if voxel is None else voxel_downsample(cloud, voxel)
                 if len(c) < lie.dof(c.dim):
                     raise RegistrationError(
@@ -257,7 +260,7 @@ class RunContext:
                                     target_centroid=self.frame.target_centroid)
 
 
-class Backend(Protocol):
+class Backend(Described, Protocol):
     """Who runs the iterations of a registration. Entries of ``registration.backends.BACKENDS``.
 
     Attributes
@@ -279,13 +282,17 @@ class Backend(Protocol):
         BLAS thread (``registration._threads``); None: never.
     """
 
-    name: str
-    description: str
-    order: int
-    dims: tuple[int, ...]
-    variants: tuple[str, ...]
-    supports_prior: bool
-    single_blas_thread_from: int | None
+    @property
+    def dims(self) -> tuple[int, ...]: ...
+
+    @property
+    def variants(self) -> tuple[str, ...]: ...
+
+    @property
+    def supports_prior(self) -> bool: ...
+
+    @property
+    def single_blas_thread_from(self) -> int | None: ...
 
     def defaults(self, variant: str) -> Mapping[str, Any] | None:
         """The recommended options of ``variant`` on this backend, or None for the variant's own."""

@@ -41,7 +41,7 @@ class NativeBackend(LevelBackend):
 
     def run_level(self, lc: LevelClouds, T: np.ndarray, ctx: RunContext, first_iteration: int) -> LevelOutcome:
         """One level: associate -> weight -> solve -> check, until a criterion stops it."""
-        cfg, solver = ctx.cfg, ctx.solver
+        cfg, solver, add_prior = ctx.cfg, ctx.solver, ctx.prior
         src, tgt, level, li = lc.source, lc.target, lc.level, lc.index
         matcher = make_matcher(cfg.correspondence, tgt, cfg.projective_window, ctx.frame.sensor_origin, cfg)
         k = lie.dof(src.dim)
@@ -51,9 +51,10 @@ class NativeBackend(LevelBackend):
         prev_cost = np.inf
         prev_dT = None
         stop = criteria.MAX_ITERATIONS
-        sel = tidx = None
+        sel: np.ndarray | None = None
+        tidx: np.ndarray | None = None
         packed = None
-        if solver.needs_normals and not solver.needs_covariances:
+        if solver.needs_normals and not solver.needs_covariances and tgt.normals is not None:
             packed = np.hstack([tgt.points, tgt.normals])  # one gather per iteration instead of two
         floor_start, floor_end = kernel_scale_floor(cfg, level.voxel_size)
         if li > 0:  # later levels start near the solution: no annealing (see kernel_scale_floor)
@@ -74,7 +75,7 @@ class NativeBackend(LevelBackend):
                 break
             cost = float(w @ (r * r)) / wsum
             # solve
-            prior = None if ctx.prior is None else (lambda H, g, _T=T: ctx.prior(H, g, _T))
+            prior = None if add_prior is None else (lambda H, g, _T=T: add_prior(H, g, _T))
             dT = solver.step(pairs, w, prior, r)
             if dT is None:
                 stop = criteria.SINGULAR
@@ -92,8 +93,9 @@ class NativeBackend(LevelBackend):
                 break
         # after a step below the tolerances the last correspondences are those of the final pose
         # up to that step: the diagnostics re-score them instead of searching again
-        keep = stop in (criteria.STEP_SIZE, criteria.CYCLE) and sel is not None
-        return LevelOutcome(T, stop, records, len(records), (sel, tidx) if keep else None, matcher)
+        pairs_kept = (sel, tidx) if (stop in (criteria.STEP_SIZE, criteria.CYCLE) and sel is not None
+                                     and tidx is not None) else None
+        return LevelOutcome(T, stop, records, len(records), pairs_kept, matcher)
 
 
 BACKENDS.register(NativeBackend())

@@ -62,6 +62,7 @@ index), so the diagnostics do not search again.
 from __future__ import annotations
 
 import os
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -72,12 +73,16 @@ from . import BACKENDS
 from .base import LevelBackend, LevelClouds, LevelOutcome, RunContext
 from .common import check_options, finite_gate, library_kernels
 
+if TYPE_CHECKING:
+    from ..config.schema import ICPConfig
+    from ..types import Cloud
+
 __all__ = ["Open3DBackend"]
 
 _SCALE_SAMPLE = 2000
 
 
-def _o3d():
+def _o3d() -> Any:
     import open3d  # imported on first use: the registry lists this backend without loading Open3D
 
     return open3d
@@ -91,7 +96,7 @@ def set_threads(threads: int | None) -> None:
         o3d.utility.set_max_threads(n)
 
 
-def _vec3(a: np.ndarray):
+def _vec3(a: np.ndarray) -> Any:
     # Open3D needs a writeable, C-contiguous float64 buffer; Cloud arrays are read-only: one copy
     return _o3d().utility.Vector3dVector(np.array(a, dtype=np.float64, order="C"))
 
@@ -125,7 +130,7 @@ def plane_normals(C: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, float] 
     return n, eps
 
 
-def _attach_covariances(source, target, src_o3d, tgt_o3d) -> float:
+def _attach_covariances(source: Cloud, target: Cloud, src_o3d: Any, tgt_o3d: Any) -> float:
     """Hand both clouds' covariances to Open3D; returns the epsilon for its GICP estimator.
 
     As normals (cheap, exact) when both are plane-regularised with the same ``eps``, else as
@@ -144,7 +149,8 @@ def _attach_covariances(source, target, src_o3d, tgt_o3d) -> float:
     return 1e-3
 
 
-def initial_scale(cfg, source, target, T: np.ndarray, dmax: float, voxel: float | None = None) -> float:
+def initial_scale(cfg: ICPConfig, source: Cloud, target: Cloud, T: np.ndarray, dmax: float,
+                  voxel: float | None = None) -> float:
     """MAD kernel scale of the point-to-plane residuals of the nearest neighbours at pose ``T``.
 
     From at most ``_SCALE_SAMPLE`` source points (an even stride): the median of a few thousand
@@ -155,11 +161,12 @@ def initial_scale(cfg, source, target, T: np.ndarray, dmax: float, voxel: float 
     src_t = source.points[::step] @ T[:3, :3].T + T[:3, 3]
     _, idx = KDTreeMatcher(target.points, cfg.threads).match(src_t, dmax)
     ok = idx >= 0
+    assert target.normals is not None  # point-to-plane: the pyramid prepared them
     r = np.einsum("ij,ij->i", src_t[ok] - target.points[idx[ok]], target.normals[idx[ok]])
     return mad_scale(r, cfg.kernel, kernel_scale_floor(cfg, voxel)[1])
 
 
-def _loss(cfg, scale: float):
+def _loss(cfg: ICPConfig, scale: float) -> Any:
     """Open3D's legacy robust kernel for our kernel at scale ``c`` (``Kernel.libraries["open3d"]``)."""
     spec = KERNELS.get(cfg.kernel).libraries["open3d"]
     return getattr(_o3d().pipelines.registration, spec.loss)(spec.parameter(scale))
@@ -179,7 +186,7 @@ class Open3DBackend(LevelBackend):
         "gicp": {"kernel": "none", "max_correspondence_distance": 1.0},
     }
 
-    def check(self, cfg, dim: int) -> None:
+    def check(self, cfg: ICPConfig, dim: int) -> None:
         kernels = library_kernels("open3d") if cfg.variant == "point_to_plane" else ()
         check_options(self, cfg, dim, kernels)
 
@@ -216,6 +223,7 @@ class Open3DBackend(LevelBackend):
                 est = reg.TransformationEstimationPointToPoint(False)
                 res = reg.registration_icp(src, tgt, dmax, T, est, crit)
             elif variant == "point_to_plane":
+                assert target.normals is not None  # the pyramid prepared them
                 tgt.normals = _vec3(target.normals)
                 if cfg.kernel == "none":
                     est = reg.TransformationEstimationPointToPlane()
@@ -233,7 +241,7 @@ class Open3DBackend(LevelBackend):
         return _outcome(res, T, est, src, tgt, cfg)
 
 
-def _outcome(res, T: np.ndarray, est, src, tgt, cfg) -> LevelOutcome:
+def _outcome(res: Any, T: np.ndarray, est: Any, src: Any, tgt: Any, cfg: ICPConfig) -> LevelOutcome:
     """Our outcome of Open3D's result: pose, pairs, and the fixed-point test (see the module docstring)."""
     T_new = np.asarray(res.transformation)
     if not np.all(np.isfinite(T_new)):

@@ -117,6 +117,7 @@ twice, since removed: the level built here is kept in the loop's cache for the d
 from __future__ import annotations
 
 import re
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -129,27 +130,32 @@ from .base import BackendBase, LevelClouds, LevelOutcome, Pyramid, RunContext
 from .common import check_options, finite_gate, library_kernels
 from .open3d_backend import initial_scale, set_threads
 
+if TYPE_CHECKING:
+    from ..config.schema import ICPConfig
+    from ..icp.multiscale import Level
+
 __all__ = ["Open3DTensorBackend", "robust_kernel"]
 
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
+_Log = tuple[int, float, float, np.ndarray]  # one callback: scale index, fitness, inlier RMSE, pose after
 
 
-def _o3d():
+def _o3d() -> Any:
     import open3d  # imported on first use: the registry lists this backend without loading Open3D
 
     return open3d
 
 
-def _treg():
+def _treg() -> Any:
     return _o3d().t.pipelines.registration
 
 
-def _tensor(a: np.ndarray):
+def _tensor(a: np.ndarray) -> Any:
     """A float64 Open3D tensor holding a copy of ``a`` (our Cloud arrays are read-only)."""
     return _o3d().core.Tensor(np.array(a, dtype=np.float64, order="C"))
 
 
-def robust_kernel(kernel: str, scale: float):
+def robust_kernel(kernel: str, scale: float) -> Any:
     """Open3D tensor ``RobustKernel`` whose IRLS weights are ours up to a constant factor.
 
     Parameters
@@ -179,7 +185,7 @@ def robust_kernel(kernel: str, scale: float):
     return rk.RobustKernel(method, spec.parameter(scale), spec.shape)
 
 
-def _voxel_sizes(levels) -> list[float]:
+def _voxel_sizes(levels: list[Level]) -> list[float]:
     """Open3D's ``voxel_sizes``: the coarse levels' sizes, then -1 (no downsampling) for the finest."""
     for i, lv in enumerate(levels):
         if lv.stride != 1:
@@ -203,7 +209,7 @@ def _oriented(normals: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.where(flip[:, None], -normals, normals)
 
 
-def _scale_sizes(src, sizes: list[float]) -> list[int]:
+def _scale_sizes(src: Any, sizes: list[float]) -> list[int]:
     """Number of source points at every scale of Open3D's pyramid (rebuilt the way Open3D builds it)."""
     counts = [0] * len(sizes)
     counts[-1] = int(src.point.positions.shape[0])
@@ -214,11 +220,12 @@ def _scale_sizes(src, sizes: list[float]) -> list[int]:
     return counts
 
 
-def _estimator(cfg, finest: LevelClouds, tgt, T: np.ndarray, gate: float):
+def _estimator(cfg: ICPConfig, finest: LevelClouds, tgt: Any, T: np.ndarray, gate: float) -> tuple[Any, float | None]:
     """Open3D's estimator for the variant (normals attached to ``tgt``) and the fixed kernel scale."""
     treg = _treg()
     if cfg.variant == "point_to_point":
         return treg.TransformationEstimationPointToPoint(), None
+    assert finest.target.normals is not None  # point-to-plane: the pyramid prepared them
     tgt.point.normals = _tensor(_oriented(finest.target.normals, finest.target.points))
     if cfg.kernel == "none":
         return treg.TransformationEstimationPointToPlane(), None
@@ -245,7 +252,7 @@ class Open3DTensorBackend(BackendBase):
         "point_to_plane": {"kernel": "huber", "max_correspondence_distance": 1.0},
     }
 
-    def check(self, cfg, dim: int) -> None:
+    def check(self, cfg: ICPConfig, dim: int) -> None:
         if cfg.variant == "gicp" and dim in self.dims:
             raise RegistrationError(
                 f"backend={self.name!r} does not support variant='gicp': Open3D's tensor pipeline has no "
@@ -293,9 +300,9 @@ class Open3DTensorBackend(BackendBase):
         tgt = _o3d().t.geometry.PointCloud(_tensor(finest.target.points))
         est, scale = _estimator(cfg, finest, tgt, T, gates[-1])
 
-        log: list[tuple[int, float, float, np.ndarray]] = []
+        log: list[_Log] = []
 
-        def record(m) -> None:
+        def record(m: Any) -> None:
             T_i = np.array(m["transformation"].numpy(), dtype=np.float64)
             log.append((int(m["scale_index"].item()), float(m["fitness"].item()), float(m["inlier_rmse"].item()),
                         T_i))
@@ -315,7 +322,8 @@ class Open3DTensorBackend(BackendBase):
         return outcome
 
 
-def _outcome(res, singular: bool, log: list, records: list[IterationRecord], T: np.ndarray, levels) -> LevelOutcome:
+def _outcome(res: Any, singular: bool, log: list[_Log], records: list[IterationRecord], T: np.ndarray,
+             levels: list[Level]) -> LevelOutcome:
     """Our outcome of Open3D's result (see "Stopping and what is reported" in the module docstring)."""
     n_iter = len(log)
     last = log[-1][3] if log else T  # the pose Open3D reached (its result may be replaced, see below)
@@ -342,7 +350,8 @@ def _outcome(res, singular: bool, log: list, records: list[IterationRecord], T: 
     return LevelOutcome(T_new, stop, records, n_iter, pairs)
 
 
-def _records(log, T0: np.ndarray, counts: list[int], scale: float | None, exact_cost: bool) -> list[IterationRecord]:
+def _records(log: list[_Log], T0: np.ndarray, counts: list[int], scale: float | None,
+             exact_cost: bool) -> list[IterationRecord]:
     """``IterationRecord``s from the callback's (scale, fitness, inlier_rmse, T after the update) tuples."""
     out = []
     prev = T0

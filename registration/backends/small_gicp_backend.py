@@ -61,33 +61,39 @@ the metric it minimised.
 from __future__ import annotations
 
 import os
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..correspondences.kdtree import KDTreeMatcher
 from ..icp import criteria
 from ..preprocess import FeatureNeeds, features, neighbours, plane_covariances
-from ..types import Cloud
+from ..types import Cloud, StopReason
 from . import BACKENDS
 from .base import GaussNewtonSystem, LevelBackend, LevelClouds, LevelOutcome, PreparedCloud, Role, RunContext
 from .common import check_options, finite_gate
+
+if TYPE_CHECKING:
+    from ..config.schema import ICPConfig
+    from ..icp.multiscale import Level
 
 __all__ = ["SmallGICPBackend", "our_system"]
 
 _TYPES = {"point_to_point": "ICP", "point_to_plane": "PLANE_ICP", "gicp": "GICP"}
 
 
-def _sg():
+def _sg() -> Any:
     import small_gicp  # imported on first use
 
     return small_gicp
 
 
-def _threads(cfg) -> int:
+def _threads(cfg: ICPConfig) -> int:
     return int(cfg.threads or os.cpu_count() or 1)
 
 
-def _objects(points: np.ndarray, cfg, k: int, want_normals: bool, want_cov: bool, is_target: bool) -> dict:
+def _objects(points: np.ndarray, cfg: ICPConfig, k: int, want_normals: bool, want_cov: bool,
+             is_target: bool) -> dict[str, Any]:
     """One cloud's small_gicp objects: ``PointCloud`` with its normals / covariances estimated from
     ``k`` neighbours (small_gicp cannot take ours), and for the target its ``KdTree`` and, for
     VGICP, its ``GaussianVoxelMap``."""
@@ -106,7 +112,7 @@ def _objects(points: np.ndarray, cfg, k: int, want_normals: bool, want_cov: bool
     return {"pc": pc, "tree": tree if is_target else None, "voxelmap": voxelmap}
 
 
-def _own_handles(cfg, source: Cloud, target: Cloud, level) -> tuple[dict, dict]:
+def _own_handles(cfg: ICPConfig, source: Cloud, target: Cloud, level: Level) -> tuple[dict[str, Any], dict[str, Any]]:
     """small_gicp objects built here, for levels prepared without them (min_linearity, strides)."""
     k = neighbours(cfg, 3, level.voxel_size is not None)
     typ = _TYPES[cfg.variant]
@@ -115,7 +121,7 @@ def _own_handles(cfg, source: Cloud, target: Cloud, level) -> tuple[dict, dict]:
             _objects(target.points, cfg, k, typ == "PLANE_ICP", gicp, True))
 
 
-def _stop(res, n_iter: int, max_iterations: int):
+def _stop(res: Any, n_iter: int, max_iterations: int) -> StopReason:
     """Our stop reason for small_gicp's result (see "Stopping" in the module docstring)."""
     if res.num_inliers < 6:
         return criteria.TOO_FEW
@@ -141,10 +147,10 @@ class SmallGICPBackend(LevelBackend):
         "gicp": {"kernel": "none", "max_correspondence_distance": 1.0},
     }
 
-    def check(self, cfg, dim: int) -> None:
+    def check(self, cfg: ICPConfig, dim: int) -> None:
         check_options(self, cfg, dim, (), why=": small_gicp.align has no robust kernel")
 
-    def prepare(self, cloud: Cloud, role: Role, needs: FeatureNeeds, cfg) -> PreparedCloud:
+    def prepare(self, cloud: Cloud, role: Role, needs: FeatureNeeds, cfg: ICPConfig) -> PreparedCloud:
         """Normals / covariances of one level's cloud estimated by small_gicp, and its small_gicp objects.
 
         Returns

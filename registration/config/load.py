@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import yaml
 from pydantic import ValidationError
@@ -12,7 +13,12 @@ from ..types import RegistrationError
 from .schema import ICPConfig, recommended_defaults
 
 
-def validation_message(err: ValidationError, where: str) -> str:
+def validation_message(err: ValidationError, where: str, what: str = "configuration") -> str:
+    """One line naming every error of a pydantic validation with its key path.
+
+    ``"<where>: invalid <what>: datasets.1.voxel_size: Input should be a valid number; ..."``;
+    an unknown key reads ``unknown key``, a value outside a choice lists the allowed ones.
+    """
     parts = []
     for e in err.errors():
         path = ".".join(str(p) for p in e["loc"]) or "(root)"
@@ -23,10 +29,10 @@ def validation_message(err: ValidationError, where: str) -> str:
         if "expected" in ctx:
             msg += f" (allowed: {ctx['expected']})"
         parts.append(f"{path}: {msg}")
-    return f"{where}: invalid configuration: " + "; ".join(parts)
+    return f"{where}: invalid {what}: " + "; ".join(parts)
 
 
-def _read_yaml(path: str | Path) -> dict:
+def _read_yaml(path: str | Path) -> dict[str, Any]:
     p = Path(path)
     if not p.exists() and not p.suffix and len(p.parts) == 1:
         p = resources.preset(p.name) or p  # a bundled preset, named without folder and extension
@@ -50,7 +56,7 @@ def load_config(path: str | Path) -> ICPConfig:
 
 def resolve_config(
     variant: str | None = None, config: str | Path | ICPConfig | dict | None = None, *, dim: int | None = None,
-    **overrides,
+    **overrides: Any,
 ) -> ICPConfig:
     """Build the effective configuration.
 

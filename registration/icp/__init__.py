@@ -5,7 +5,7 @@ depend on ``criteria``, ``multiscale`` and ``hooks``.
 """
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> type:
     if name == "ICP":  # ``from registration.icp import ICP``, without importing the driver eagerly
         from .loop import ICP
 

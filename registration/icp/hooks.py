@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from ..types import Cloud, Result
 
 
 @dataclass(frozen=True)
@@ -44,23 +47,25 @@ class IterationState:
 class Inspector(Protocol):
     """Receives the loop's progress. Implementations must not modify what they are given."""
 
-    def on_level(self, level: int, source, target, *, source_centroid=None, target_centroid=None) -> None:
+    def on_level(self, level: int, source: Cloud, target: Cloud, *, source_centroid: np.ndarray | None = None,
+                 target_centroid: np.ndarray | None = None) -> None:
         """A pyramid level starts. ``source`` / ``target`` are the level's clouds, *centred*: add
         ``source_centroid`` / ``target_centroid`` to get them back in their own frames."""
 
     def on_iteration(self, state: IterationState) -> None: ...
 
-    def on_result(self, result) -> None: ...
+    def on_result(self, result: Result) -> None: ...
 
 
 class NullInspector:
     """The default inspector: does nothing (``ICP`` drops it, so the loop builds no states for it)."""
 
-    def on_level(self, level: int, source, target, *, source_centroid=None, target_centroid=None) -> None:
+    def on_level(self, level: int, source: Cloud, target: Cloud, *, source_centroid: np.ndarray | None = None,
+                 target_centroid: np.ndarray | None = None) -> None:
         pass
 
     def on_iteration(self, state: IterationState) -> None:
         pass
 
-    def on_result(self, result) -> None:
+    def on_result(self, result: Result) -> None:
         pass

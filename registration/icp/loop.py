@@ -10,6 +10,7 @@ pose without registering.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,7 +18,7 @@ import numpy as np
 from .. import lie
 from .._threads import single_blas_thread
 from ..backends import BACKENDS
-from ..backends.base import Backend, LevelOutcome, PreparedCloud, Pyramid, Role, RunContext
+from ..backends.base import Backend, LevelOutcome, PreparedCloud, Prior, Pyramid, Role, RunContext
 from ..config.schema import ICPConfig
 from ..preprocess import (
     CentredFrame,
@@ -74,6 +75,9 @@ class PreparedPair:
     n_dropped_target: int
 
 
+CloudPreparer = Callable[[Cloud, Role, FeatureNeeds, ICPConfig], PreparedCloud]
+
+
 def _our_features(cloud: Cloud, role: Role, needs: FeatureNeeds, cfg: ICPConfig) -> PreparedCloud:
     return PreparedCloud(features(cloud, needs, cfg))
 
@@ -128,7 +132,8 @@ class ICP:
                 return self._register(source, target, init, prior_pose, prior_information)
         return self._register(source, target, init, prior_pose, prior_information)
 
-    def _register(self, source: Cloud, target: Cloud, init, prior_pose, prior_information) -> Result:
+    def _register(self, source: Cloud, target: Cloud, init: np.ndarray | None, prior_pose: np.ndarray | None,
+                  prior_information: np.ndarray | None) -> Result:
         cfg, backend = self.cfg, self.backend
         if prior_pose is not None and not backend.supports_prior:
             raise RegistrationError(f"prior_pose is only supported by the native backend, not {cfg.backend}")
@@ -154,7 +159,7 @@ class ICP:
         self.backend.check(self.cfg, source.dim)
         return self._prepare_pair(source, target, T0, self.backend.prepare)
 
-    def context(self, frame: CentredFrame, prior=None) -> RunContext:
+    def context(self, frame: CentredFrame, prior: Prior | None = None) -> RunContext:
         """What the backend's ``run`` reads besides the pyramid (configuration, solver, frame, prior, inspector)."""
         return RunContext(self.cfg, self.solver, frame, prior, self.inspector)
 
@@ -184,7 +189,7 @@ class ICP:
         return diag
 
     # ------------------------------------------------------------------ steps
-    def _validate(self, source: Cloud, target: Cloud, init, what: str) -> np.ndarray:
+    def _validate(self, source: Cloud, target: Cloud, init: np.ndarray | None, what: str) -> np.ndarray:
         """The initial pose as a rigid ``(d+1, d+1)`` array, once the clouds fit the variant."""
         cfg = self.cfg
         if source.dim != target.dim:
@@ -199,7 +204,7 @@ class ICP:
             raise RegistrationError(f"{what} must be a rigid {d + 1}x{d + 1} transform")
         return T0
 
-    def _prepare_pair(self, source: Cloud, target: Cloud, T0: np.ndarray, prepare) -> PreparedPair:
+    def _prepare_pair(self, source: Cloud, target: Cloud, T0: np.ndarray, prepare: CloudPreparer) -> PreparedPair:
         """Clean and centre both clouds, centre the initial pose, set up the pyramid."""
         cfg = self.cfg
         src = self._prepare(source, "source")
@@ -234,7 +239,8 @@ class ICP:
         centred.setflags(write=False)  # fresh array: the Cloud takes it without a copy
         return _Prepared(cloud.with_(points=centred), c, n_drop + n_crop + n_out)
 
-    def _prior(self, pair: PreparedPair, prior_pose, prior_information):
+    def _prior(self, pair: PreparedPair, prior_pose: np.ndarray | None,
+               prior_information: np.ndarray | None) -> Prior | None:
         """The Tikhonov / prior-pose term in centred coordinates, or None."""
         cfg = self.cfg
         if cfg.tikhonov <= 0.0 and prior_pose is None:

@@ -1,4 +1,4 @@
-"""Coarse-to-fine: the list of levels the loop runs, coarsest first (lesson, section 7).
+"""Coarse-to-fine: the list of levels the loop runs, coarsest first.
 
 For 2D scans the pyramid subsamples both scans by a stride; each level may have its own
 correspondence distance and iteration cap. The last level is always the full-resolution run with
@@ -8,17 +8,35 @@ the configuration's own values.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ..config.schema import ICPConfig
 
 
 @dataclass(frozen=True)
 class Level:
+    """One level of the pyramid.
+
+    Attributes
+    ----------
+    stride : int
+        Keep every ``stride``-th point of both clouds (2D scans); 1 keeps all.
+    voxel_size : float or None
+        Voxel downsampling of both clouds (m); None: none.
+    max_correspondence_distance : float or None
+        Distance gate (m); None: no gate.
+    max_iterations : int
+        Iteration cap of the level.
+    """
+
     stride: int
     voxel_size: float | None
     max_correspondence_distance: float | None
     max_iterations: int
 
 
-def build_levels(cfg) -> list[Level]:
+def build_levels(cfg: ICPConfig) -> list[Level]:
     """Levels from ``cfg.pyramid`` (or a ``voxel_size`` list), the full-resolution level last.
 
     With ``voxel_size = [v_0, ..., v_n]`` (coarse to fine), level i uses voxels ``v_i`` and the

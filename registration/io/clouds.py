@@ -16,8 +16,9 @@ from __future__ import annotations
 
 import os
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path, PurePath
+from typing import Any
 
 from ..registry import Registry
 from ..types import Cloud, RegistrationError
@@ -164,7 +165,7 @@ def _file_bytes(p: Path, path: str, wrapper: str | None) -> bytes:
     return data if wrapper is None else unwrap(data, wrapper, path)
 
 
-def _guarded(path: str, reader, *args) -> Cloud:
+def _guarded(path: str, reader: Callable[..., Cloud], *args: Any) -> Cloud:
     """Run a reader; any exception but a RegistrationError (a reader bug) still reaches the user as one line."""
     try:
         return reader(*args)
@@ -211,7 +212,7 @@ def load_cloud(spec: str | os.PathLike, max_range: float = 50.0) -> Cloud:
         raise RegistrationError(f"{spec}: {_stray_selector()}")
     if p.stat().st_size == 0:
         raise RegistrationError(f"{path}: empty file")
-    if fmt is None:
+    if fmt is None or fmt.read_bytes is None:
         raise _unsupported(p, path)
     return _guarded(path, fmt.read_bytes, _file_bytes(p, path, wrapper), path)
 
@@ -282,6 +283,7 @@ def save_cloud(path: str | os.PathLike, cloud: Cloud, *, ascii: bool = False, fl
     p = Path(path)
     try:
         fmt, suffix, wrapper = _writer_for(p)
+        assert fmt.write is not None  # _writer_for only returns formats with a writer
         data = fmt.write(cloud, WriteOptions(suffix, ascii=ascii, float32=float32))
     except RegistrationError as exc:
         raise RegistrationError(f"{path}: {exc}") from None

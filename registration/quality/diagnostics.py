@@ -27,7 +27,7 @@ from .degeneracy import Degeneracy, analyse_degeneracy
 from .gates import evaluate_gates
 
 if TYPE_CHECKING:
-    from ..backends.base import LevelOutcome
+    from ..backends.base import GaussNewtonSystem, LevelOutcome
     from ..config.schema import ICPConfig
     from ..icp.multiscale import Level
     from ..preprocess import CentredFrame
@@ -155,7 +155,7 @@ def _from_pairs(source: Cloud, target: Cloud, level: Level, T: np.ndarray, cfg: 
     return _Measure(n_in, rmse, H, deg, cov, sigma2, fixed)
 
 
-def _from_system(system, source: Cloud, T: np.ndarray, cfg: ICPConfig) -> _Measure:
+def _from_system(system: GaussNewtonSystem, source: Cloud, T: np.ndarray, cfg: ICPConfig) -> _Measure:
     """From a library's own Gauss-Newton system (``LevelOutcome.system``), no search.
 
     ``rotation_scale`` is then the RMS distance of *all* the level's aligned source points from

@@ -11,11 +11,18 @@ and covariance and degeneracy read the same ``H`` for every solver. ``make_pairs
 from __future__ import annotations
 
 import math
-from typing import Protocol
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from .. import lie
+
+if TYPE_CHECKING:
+    from ..types import Cloud
+
+#: ``(H, g) -> (H, g)``: adds the Tikhonov / prior-pose terms to one Gauss-Newton system
+StepPrior = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 class Pairs:
@@ -35,7 +42,8 @@ class Pairs:
 
     __slots__ = ("src", "tgt", "tgt_normals", "info")
 
-    def __init__(self, src, tgt, tgt_normals=None, info=None) -> None:
+    def __init__(self, src: np.ndarray, tgt: np.ndarray, tgt_normals: np.ndarray | None = None,
+                 info: np.ndarray | None = None) -> None:
         self.src = src
         self.tgt = tgt
         self.tgt_normals = tgt_normals
@@ -62,12 +70,13 @@ class Solver(Protocol):
         ``r``: the residuals from ``residuals(pairs)`` when the caller has them (saves a pass).
         """
 
-    def step(self, pairs: Pairs, w: np.ndarray, prior, r: np.ndarray | None = None) -> np.ndarray:
-        """The increment ``dT`` ((d+1, d+1)) to apply on the left: ``T <- dT @ T``."""
+    def step(self, pairs: Pairs, w: np.ndarray, prior: StepPrior | None,
+             r: np.ndarray | None = None) -> np.ndarray | None:
+        """The increment ``dT`` ((d+1, d+1)) to apply on the left, ``T <- dT @ T``; None when singular."""
 
 
 def make_pairs(
-    solver: Solver, src, tgt, src_t: np.ndarray, sel: np.ndarray, tidx: np.ndarray, R: np.ndarray,
+    solver: Solver, src: Cloud, tgt: Cloud, src_t: np.ndarray, sel: np.ndarray, tidx: np.ndarray, R: np.ndarray,
     packed: np.ndarray | None = None,
 ) -> Pairs:
     """The solver's pairs from one association.
@@ -98,11 +107,12 @@ def make_pairs(
     info = None
     if solver.needs_covariances:
         d = src.dim
+        assert tgt.covariances is not None and src.covariances is not None  # the pyramid prepared them
         C = tgt.covariances[tidx] + R @ src.covariances[sel] @ R.T
         # a tiny ridge keeps user-supplied singular covariances (exact planes) invertible;
         # our plane-regularised ones (eigenvalues eps, 1, 1) are far from it
         info = inv_sym(C + 1e-9 * np.eye(d))
-    normals = tgt.normals[tidx] if solver.needs_normals else None
+    normals = tgt.normals[tidx] if (solver.needs_normals and tgt.normals is not None) else None
     return Pairs(src_t[sel], tgt.points[tidx], normals, info)
 
 
@@ -182,7 +192,7 @@ def _solve3(H: np.ndarray, g: np.ndarray) -> tuple[float, float, float] | None:
     )
 
 
-def solve_increment(H: np.ndarray, g: np.ndarray, prior) -> np.ndarray | None:
+def solve_increment(H: np.ndarray, g: np.ndarray, prior: StepPrior | None) -> np.ndarray | None:
     """Solve ``(H + H_p) xi = -(g + g_p)`` and return ``exp(xi)``; None when the system is unusable.
 
     ``prior`` is a callable ``(H, g) -> (H, g)`` adding the Tikhonov / prior-pose terms, or None.

@@ -481,7 +481,7 @@ def load_study(path: str | Path) -> Study:
     try:
         model = validate_study_file(raw)
     except ValidationError as exc:
-        raise StudyError(validation_message(exc, str(p))) from None
+        raise StudyError(validation_message(exc, str(p), "study file")) from None
     base = str(p.resolve().parent)
     study = Study(
         path=p, name=model.name or p.stem, kind=model.kind, seed=model.seed, samples=model.samples,
