@@ -5,7 +5,7 @@ configured, reusable registration), ``Result`` / ``Diagnostics`` and ``Cloud`` (
 ``ICPConfig`` (every option), and ``registration.io`` (reading and writing clouds and logs).
 """
 
-from . import io
+from . import io, lie
 from .api import align, diagnose
 from .config import ICPConfig, load_config, resolve_config
 from .icp.loop import ICP
@@ -26,6 +26,7 @@ __all__ = [
     "align",
     "diagnose",
     "io",
+    "lie",
     "load_config",
     "resolve_config",
     "__version__",

@@ -1,0 +1,102 @@
+"""The package works installed from a wheel, outside the repository: presets, demo data, studies, the README example.
+
+The wheel is built from this checkout and installed, without its dependencies, into a fresh
+virtual environment in a temporary folder; the dependencies are the development environment's,
+reached through one ``.pth`` line (so the test needs no network). Everything then runs from a
+folder outside the repository, and the test checks that ``registration`` was imported from the
+fresh environment, not from the source tree.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import sysconfig
+import venv
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.slow
+
+
+def _run(args: list[str], cwd: Path, env: dict, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory) -> tuple[Path, Path, dict]:
+    """(the fresh environment's bin folder, a working folder outside the repository, the environment)."""
+    tmp = tmp_path_factory.mktemp("wheel")
+    dist = tmp / "dist"
+    build = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(dist), str(ROOT)],
+        capture_output=True, text=True, timeout=300, cwd=tmp,
+    )
+    assert build.returncode == 0, build.stderr[-2000:]
+    (wheel,) = dist.glob("registration-*.whl")
+    env_dir = tmp / "venv"
+    venv.EnvBuilder(with_pip=True).create(env_dir)
+    bin_dir = env_dir / "bin"
+    site = Path(sysconfig.get_path("purelib", vars={"base": str(env_dir), "platbase": str(env_dir)}))
+    # the dependencies: the development environment's site-packages (its .pth files are not run,
+    # so its editable install of this package stays invisible)
+    (site / "dev_dependencies.pth").write_text(sysconfig.get_path("purelib") + "\n")
+    inst = subprocess.run([str(bin_dir / "python"), "-m", "pip", "install", "-q", "--no-deps", "--no-index",
+                           str(wheel)], capture_output=True, text=True, timeout=300, cwd=tmp)
+    assert inst.returncode == 0, inst.stderr[-2000:]
+    work = tmp / "elsewhere"
+    work.mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    env["PATH"] = f"{bin_dir}{os.pathsep}{env.get('PATH', '')}"
+    return bin_dir, work, env
+
+
+def test_the_package_is_imported_from_the_wheel(installed):
+    bin_dir, work, env = installed
+    out = _run([str(bin_dir / "python"), "-c", "import registration, registration.io; print(registration.__file__)"],
+               work, env)
+    assert out.returncode == 0, out.stderr
+    path = Path(out.stdout.strip())
+    assert path.is_relative_to(bin_dir.parent) and not path.is_relative_to(ROOT), path
+
+
+def test_a_bundled_preset_from_the_command_line(installed):
+    bin_dir, work, env = installed
+    where = _run([str(bin_dir / "python"), "-c",
+                  "from registration import resources; print(resources.data('lidar-pair'))"], work, env)
+    data = Path(where.stdout.strip())
+    assert not data.is_relative_to(ROOT)
+    out = _run([str(bin_dir / "registration"), "align", str(data / "source.ply"), str(data / "target.ply"),
+                "--config", "gicp"], work, env)
+    assert out.returncode == 0, (out.stdout, out.stderr)
+    assert "quality: PASS" in out.stdout
+
+
+def test_the_demo_runs_on_the_bundled_data(installed):
+    bin_dir, work, env = installed
+    out = _run([str(bin_dir / "registration"), "demo"], work, env)
+    assert out.returncode == 0, out.stderr
+    assert "ACES" in out.stdout and "odometry" in out.stdout
+
+
+def test_a_bundled_study_by_name(installed):
+    bin_dir, work, env = installed
+    out = _run([str(bin_dir / "registration"), "study", "aces_2d", "--limit", "1", "--workers", "1", "--quiet",
+                "--output", str(work / "study")], work, env)
+    assert out.returncode == 0, out.stderr
+    assert (work / "study" / "summary.md").is_file()
+
+
+def test_the_readme_python_example(installed):
+    bin_dir, work, env = installed
+    readme = (ROOT / "README.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", readme, re.S)
+    assert blocks, "the README has a python example"
+    script = work / "readme_example.py"
+    script.write_text(blocks[0])
+    out = _run([str(bin_dir / "python"), str(script)], work, env)
+    assert out.returncode == 0, out.stderr[-3000:]
