@@ -3,12 +3,11 @@
 The loop's linear algebra is many small products ((N, 6)^T (N, 6) Gram matrices, (N, 3) @ (3, 3)
 transforms). With numpy's OpenBLAS on its default thread count, its worker threads spin between
 these calls and compete for the cores with the kd-tree queries (small_gicp, OpenMP) and Open3D.
-Measured on this project's 2-core machine, native point-to-plane with trimming and Huber on the
-simulated 64-beam pair at 0.25 m voxels (17 iterations): 174 ms with 2 BLAS threads, 95 ms with one.
 The limit is applied with ``threadpoolctl`` for the duration of ``ICP.register`` only, so the
-caller's own numpy keeps its settings; and only for our own loop on clouds of 20k points or more:
-entering and leaving costs ~0.15 + 0.5 ms once OpenBLAS's workers exist (restoring the thread
-count restarts them), a quarter of a 2D scan match, and the library backends do little BLAS work.
+caller's own numpy keeps its settings; and only for our own loop on large clouds
+(``NativeBackend.single_blas_thread_from``): entering and leaving restarts OpenBLAS's workers,
+which costs more than it saves on a 2D scan, and the library backends do little BLAS work.
+The measurements are in docs/measurements.md, "The loop".
 """
 
 from __future__ import annotations

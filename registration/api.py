@@ -42,7 +42,7 @@ def align(
     init : (d+1, d+1) array, optional
         Initial ``T_target_source`` (e.g. from odometry). Identity when omitted.
     config : path, preset name, ICPConfig or dict, optional
-        A YAML preset (a path, or a bundled name such as ``"lesson_2d"``) or a config object;
+        A YAML preset (a path, or a bundled name such as ``"scan2d_robust"``) or a config object;
         ``overrides`` win over it.
     inspector : Inspector, optional
         Receives the loop's progress (see ``registration.viz``).

@@ -1,4 +1,7 @@
-"""Automatic variant choice: the lesson's decision flowchart (section 7) made real.
+"""Automatic variant choice from the data's local structure (the usual guidance: point-to-line or
+point-to-plane where lines or planes dominate, Censi 2008 and Chen & Medioni 1992; robust
+point-to-point elsewhere; Pomerleau et al., *A review of point cloud registration algorithms for
+mobile robotics*, FnT Robotics 2015).
 
 2D scans: if line-like structure dominates (most points have a well-defined line normal: the PCA
 of their k neighbours is elongated), point-to-line with trimming; otherwise point-to-point with
@@ -53,7 +56,7 @@ def structured_share(points: np.ndarray, k: int = 10, seed: int = 0) -> float:
 
 
 def choose_variant(source: Cloud | np.ndarray, target: Cloud | np.ndarray, k: int = 10) -> Choice:
-    """Pick the variant for a pair from the target's local structure (the lesson's flowchart)."""
+    """Pick the variant for a pair from the target's local structure (module docstring)."""
     pts = target.points if isinstance(target, Cloud) else np.asarray(target, dtype=float)
     dim = int(pts.shape[1])
     share = structured_share(pts, k)

@@ -256,7 +256,7 @@ def choose(
     target: Annotated[str, typer.Argument(help="Target file.")],
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
-    """Choose the variant for a pair (the lesson's flowchart) and print the evidence."""
+    """Choose the variant for a pair from the target's local structure and print the evidence."""
     from .choose import choose_variant
     from .io import load_cloud
     from .types import RegistrationError

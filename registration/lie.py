@@ -228,7 +228,7 @@ def is_rigid(T: np.ndarray, atol: float = 1e-6) -> bool:
     d = T.shape[0] - 1
     R = T[:d, :d]
     # plain arithmetic rather than np.allclose / np.linalg.det: this runs once per registration,
-    # where 0.2 ms of checks is a tenth of a 2D scan match
+    # where their overhead is a noticeable share of a 2D scan match (docs/measurements.md)
     if float(np.abs(R.T @ R - np.eye(d)).max()) > atol:
         return False
     r = R.tolist()

@@ -60,8 +60,8 @@ def neighbours(cfg: FeatureOptions, dim: int, voxelised: bool) -> int:
 
     Raw 3D scans need more: on a spinning LiDAR at full resolution the 7 nearest neighbours of a
     point lie on its own scan ring (a line), whose PCA normal is arbitrary. After voxel
-    downsampling 7 neighbours are better: 15 span so large an area that normals blur. The
-    README ("3D") has the measurements behind both numbers.
+    downsampling 7 neighbours are better: 15 span so large an area that normals blur.
+    (docs/measurements.md, "Preparation", has the measurements behind both numbers.)
     """
     if cfg.normal_k is not None:
         return cfg.normal_k
@@ -113,8 +113,8 @@ def as_cloud(x: object, name: str) -> Cloud:
 
 
 def centroid(points: np.ndarray) -> np.ndarray:
-    """Mean of an (N, d) array via a BLAS matrix-vector product (15x faster than ``mean(axis=0)``
-    on a 70k x 3 array, whose strided reduction is slow)."""
+    """Mean of an (N, d) array via a BLAS matrix-vector product (``mean(axis=0)``'s strided reduction
+    is slow on tall arrays: docs/measurements.md, "Preparation")."""
     return np.ones(points.shape[0]) @ points / points.shape[0]
 
 
@@ -125,9 +125,8 @@ def drop_invalid(cloud: Cloud, name: str, min_points: int) -> tuple[Cloud, int]:
     fewer than ``min_points`` remain.
     """
     p = cloud.points
-    # one pass: |p|^2 is NaN/inf when any coordinate is, and 0 only at the origin (9x faster than
-    # isfinite(p).all(1) & p.any(1) on 70k points, and (p * p) @ 1 twice as fast as an einsum;
-    # coordinates beyond 1e154 m would overflow)
+    # one pass: |p|^2 is NaN/inf when any coordinate is, and 0 only at the origin (faster than
+    # isfinite(p).all(1) & p.any(1): docs/measurements.md; coordinates beyond 1e154 m would overflow)
     s2 = (p * p) @ np.ones(p.shape[1])
     keep = np.isfinite(s2) & (s2 > 0.0)
     if cloud.normals is not None:
@@ -272,8 +271,7 @@ def voxel_downsample(cloud: Cloud, voxel: float) -> Cloud:
     Uses Open3D's ``voxel_down_sample`` (2D points are lifted to z = 0 and back). Open3D returns
     the voxels in hash order; they are put in Morton (Z-curve) order of their voxel cells
     (``spatial_order``) so that consecutive points are neighbours in space, which makes every later
-    batch kd-tree query of these points cache-friendly: on the simulated 64-beam pair at 0.25 m
-    (14k points) one small_gicp query fell from 4.0 to 2.8 ms on one thread, 2.4 to 2.2 ms on two.
+    batch kd-tree query of these points cache-friendly (docs/measurements.md, "Preparation").
     """
     down = np.asarray(_to_o3d(cloud.points).voxel_down_sample(voxel).points)[:, : cloud.dim]
     return Cloud(np.ascontiguousarray(down[spatial_order(down, voxel)]))
@@ -313,7 +311,7 @@ def spatial_order(points: np.ndarray, cell: float) -> np.ndarray:
     n, dim = points.shape
     if n < 2:
         return np.arange(n)
-    cols = [points[:, a] for a in range(dim)]  # per-column reductions: 9x faster than min(axis=0)
+    cols = [points[:, a] for a in range(dim)]  # per-column reductions: faster than min(axis=0)
     lo = [float(c.min()) for c in cols]
     extent = max(float(c.max()) - m for c, m in zip(cols, lo, strict=True))
     bits = 21 if dim == 3 else 32
@@ -321,7 +319,7 @@ def spatial_order(points: np.ndarray, cell: float) -> np.ndarray:
     key = _spread_bits((cols[0] - lo[0]) / cell, dim)
     for a in range(1, dim):
         key |= _spread_bits((cols[a] - lo[a]) / cell, dim) << np.uint64(a)
-    return np.argsort(key)  # introsort: deterministic, 5x faster than a stable sort of uint64 keys
+    return np.argsort(key)  # introsort: deterministic, and faster than a stable sort of uint64 keys
 
 
 def o3d_normals(points: np.ndarray, k: int) -> np.ndarray:
@@ -359,9 +357,8 @@ def o3d_gicp_covariances(points: np.ndarray, k: int, eps: float = 1e-3) -> np.nd
     """Plane-regularised GICP covariances from Open3D's normals of k neighbours (``plane_covariances``).
 
     Same matrices as an eigen-decomposition of Open3D's ``estimate_covariances`` with the
-    eigenvalues replaced by ``(eps, 1, 1)`` (to 2e-7 on the lidar pair: Open3D solves the 3x3
-    eigenproblem in closed form for its normals), in a third of the time: 4.6 + 0.3 ms
-    against 13 ms for 6k points.
+    eigenvalues replaced by ``(eps, 1, 1)`` (Open3D solves the 3x3 eigenproblem in closed form for
+    its normals), in a third of the time (docs/measurements.md, "Preparation").
     """
     return plane_covariances(o3d_normals(points, k), eps)
 

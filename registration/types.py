@@ -109,7 +109,7 @@ class Cloud:
         """Sub-cloud with the points at ``idx`` (an index array or boolean mask); keeps per-point fields."""
         idx = np.asarray(idx)
         if idx.dtype == bool:
-            # row gathers by index are ~9x faster than boolean row masks (70k x 3: 0.18 vs 1.6 ms)
+            # row gathers by index are much faster than boolean row masks (docs/measurements.md)
             idx = np.flatnonzero(idx)
         return Cloud(
             points=_fresh(self.points.take(idx, axis=0)),
@@ -177,7 +177,7 @@ class IterationRecord:
         Weighted cost of the minimised metric at the pose *entering* this iteration, with this
         iteration's correspondences and weights, divided by the sum of weights (a weighted mean
         squared residual, units squared). With exact nearest neighbours and no kernel this
-        sequence never increases (lesson, section 2).
+        sequence never increases (Besl & McKay, PAMI 1992, theorem 1).
     n_inliers : int
         Correspondences that passed the gates and trimming in this iteration.
     step_translation : float

@@ -24,7 +24,7 @@ Methods (all interleaved: every repeat visits every pair and runs the methods in
   The ICP object and the input ``Cloud``s are built outside the timer (as ``evaluate_relations``
   does); the timer covers everything ``register`` does: preparation (centring, normals), the
   kd-tree build, the loop, and the final diagnostic association + Hessian/covariance/gates.
-* textbook: the lesson's listing written straightforwardly in Python/numpy: for every source
+* textbook: the textbook ICP (Besl & McKay 1992) written straightforwardly in Python/numpy: for every source
   point, in a Python loop, a numpy row of squared distances to *all* target points and its argmin
   (O(N*M) per iteration); then the closed-form SVD fit (point_to_point, Arun et al.) or one
   Gauss-Newton step on ``n^T (R p + t - q)`` with target normals from neighbouring beams
@@ -194,7 +194,7 @@ def _polyline_normals(q: np.ndarray) -> np.ndarray:
 
 def textbook_icp(src: np.ndarray, tgt: np.ndarray, init: np.ndarray, metric: str, max_iter: int,
                  tol: float | None) -> tuple[np.ndarray, int]:
-    """The lesson's ICP with brute-force association: returns ``(T_target_source, iterations)``.
+    """A textbook ICP with brute-force association: returns ``(T_target_source, iterations)``.
 
     ``tol=None`` runs exactly ``max_iter`` iterations; otherwise it stops once the mean squared
     error changes by less than ``tol``.

@@ -9,7 +9,7 @@ contracts) is checked by capturing the matrix on the old code and on the new cod
 
 The matrix uses only the public API (``align``, ``ICP``, ``resolve_config``, ``load_cloud``, the
 simulator, the study diagnostics) so that it runs on both sides. It covers 2D (ACES pairs from
-odometry under every 2D preset and variant, the lesson's synthetic curve, a corridor with Tikhonov,
+odometry under every 2D preset and variant, a synthetic 2D curve, a corridor with Tikhonov,
 a prior pose, projective matching, an inspector), 3D (the lidar pair from perturbed guesses under
 every 3D preset on every backend, the bunny pair, normal gate + mutual check, range-image
 correspondences on a simulated pair) and the study diagnostics at fixed poses.
@@ -161,11 +161,12 @@ def _capture_aces(run, pairs) -> None:
 
 
 def _capture_synthetic_2d(run) -> None:
-    """2D: the lesson's synthetic curve under each variant, and a corridor with Tikhonov and with a prior pose."""
+    """2D: a synthetic curve (2 cos t + 0.3 cos 5t, sin t + 0.2 sin 3t) under each variant, and a corridor
+    with Tikhonov and with a prior pose."""
     import registration as reg
     from registration import lie
 
-    # the lesson's synthetic curve
+    # the synthetic curve
     tt = np.linspace(0.0, 2.0 * np.pi, 300, endpoint=False)
     ref = np.column_stack([2 * np.cos(tt) + 0.3 * np.cos(5 * tt), np.sin(tt) + 0.2 * np.sin(3 * tt)])
     T_true = lie.from_xytheta(0.8, -0.4, 0.25)

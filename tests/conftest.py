@@ -16,7 +16,7 @@ def data_dir() -> Path:
 
 
 def lesson_reference(n: int = 300) -> np.ndarray:
-    """The lesson's reference curve (2 cos t + 0.3 cos 5t, sin t + 0.2 sin 3t), n points."""
+    """A smooth closed reference curve (2 cos t + 0.3 cos 5t, sin t + 0.2 sin 3t), n points."""
     t = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
     return np.column_stack([2 * np.cos(t) + 0.3 * np.cos(5 * t), np.sin(t) + 0.2 * np.sin(3 * t)])
 

@@ -17,10 +17,10 @@ def pose_errors(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(E[:d, d])), lie.rotation_angle(E)
 
 
-# --------------------------------------------------------------------------- the lesson's example
+# --------------------------------------------------------------------------- the textbook example
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_lesson_example_both_variants(seed):
-    """Lesson section 9: source = R(0.25) ref + (0.8, -0.4) + N(0, 0.01^2); lesson options."""
+    """Textbook example: source = R(0.25) ref + (0.8, -0.4) + N(0, 0.01^2); the lesson_2d preset."""
     ref = lesson_reference()
     T_gt = lie.from_xytheta(0.8, -0.4, 0.25)  # maps reference points to source points
     rng = np.random.default_rng(seed)

@@ -1,4 +1,4 @@
-"""Open3D backend: one pyramid level run by Open3D's legacy ICP pipelines (Open3D 0.18-0.20).
+"""Open3D backend: one pyramid level at a time by Open3D's legacy ICP pipelines (Open3D 0.20).
 
 Mapping of our variants
 -----------------------
@@ -7,34 +7,30 @@ Mapping of our variants
     point-to-point estimator has no robust kernel: a kernel other than ``"none"`` is an error.
 ``point_to_plane``
     ``registration_icp`` with ``TransformationEstimationPointToPlane(kernel)`` on *our* target
-    normals. Kernels: ``huber`` -> ``HuberLoss(c)``, ``cauchy`` -> ``CauchyLoss(c)``,
-    ``tukey`` -> ``TukeyLoss(c)`` (the same weight functions as ``registration.weighting``) and
-    ``geman_mcclure`` -> ``GMLoss(c**2)`` (Open3D's GM weight is ``k / (k + r^2)^2``, i.e. ours
-    ``1 / (1 + (r/c)^2)^2`` up to a constant factor when ``k = c^2``). ``welsch`` has no Open3D
-    counterpart and is an error.
+    normals. The kernels are those with an ``"open3d"`` entry in ``Kernel.libraries``
+    (``registration.weighting.kernels``: Huber, Cauchy, Tukey and Geman-McClure, whose weight
+    functions are ours up to a constant factor); Welsch has no legacy counterpart and is an error.
     *Kernel scale*: with ``kernel_scale`` given it is used as is. With ``kernel_scale=None`` (our
     loop re-estimates it by MAD every iteration) Open3D cannot re-estimate it, so the scale is
     estimated **once**, by ``registration.weighting.mad_scale`` on the point-to-plane residuals
-    of the nearest-neighbour pairs at the level's initial pose (one extra search, ~4 ms at 6k
-    points), and then held fixed for the level. A far-off initial pose therefore gives a larger
-    (less robust) scale than our loop ends with.
+    of the nearest-neighbour pairs at the level's initial pose (one extra search), and then held
+    fixed for the level. A far-off initial pose therefore gives a larger (less robust) scale than
+    our loop ends with.
 ``gicp``
     ``registration_generalized_icp``. Our plane-regularised covariances ``C = I - (1 - eps) n n^T``
     are handed over as the normal ``n`` and ``TransformationEstimationForGeneralizedICP(eps)``,
-    from which Open3D rebuilds exactly the same matrices (``Rx diag(eps, 1, 1) Rx^T``); this
-    avoids ``Matrix3dVector``, whose element-wise conversion costs ~1 us per matrix (6.5 ms for
-    6k points, an eighth of a whole registration), for ~0.7 ms of numpy per cloud. Covariances of
+    from which Open3D rebuilds exactly the same matrices (``Rx diag(eps, 1, 1) Rx^T``): this
+    avoids ``Matrix3dVector``'s slow element-wise conversion (docs/measurements.md). Covariances of
     any other form are passed through ``PointCloud.covariances``, which Open3D 0.20 uses when
     present. Open3D applies a kernel to each whitened residual component, not to the Mahalanobis
     norm our loop weights, so a GICP kernel is an error rather than a silently different estimator.
 
 Options Open3D does not have (mutual check, normal gate, trimming, the Tikhonov prior,
 projective association) raise ``RegistrationError`` naming the option unless it is at its neutral
-value (``mutual=False``, ``normal_gate_deg=None``, ``trim_ratio=1``, ``tikhonov=0``,
-``correspondence="kdtree"``). Only 3D clouds are accepted. ``max_correspondence_distance=None``
-becomes a gate larger than any distance between the two clouds. ``cfg.threads`` (None: all cores)
-is applied with ``open3d.utility.set_max_threads`` (process-wide; Open3D ignores
-``OMP_NUM_THREADS``).
+value (``backends.common.check_options``), before any work (``check``). Only 3D clouds are
+accepted. ``max_correspondence_distance=None`` becomes a gate larger than any distance between the
+two clouds. ``cfg.threads`` (None: all cores) is applied with ``open3d.utility.set_max_threads``
+(process-wide; Open3D ignores ``OMP_NUM_THREADS``).
 
 Stopping
 --------
@@ -46,17 +42,15 @@ convergence ourselves with a fixed-point test: the step one more iteration would
 returned pose, computed from Open3D's own final correspondence set (which Open3D computes at the
 final transformation) with the same estimator (Open3D's ``compute_transformation`` for
 point-to-point / point-to-plane; for GICP, the Gauss-Newton system of our GICP solver on the
-same covariances, which the loop's diagnostics build at the final pose anyway:
-``LevelOutcome.fixed_point_test``). Below ``translation_tolerance`` and ``rotation_tolerance`` it is reported as
-``"step_size"`` (converged); otherwise ``"backend"`` (not converged: Open3D stopped on its own
-criterion or its iteration cap while the pose was still moving). The test needs no
-nearest-neighbour search; on the 6k-point lidar level it costs ~0.1 ms for point-to-point and
-point-to-plane, and nothing extra for GICP.
-A non-finite transformation (Open3D's GICP can return NaN on singular covariances) is never
-returned: the level's input pose comes back with ``stop_reason="backend_nan"``.
+same covariances, which the diagnostics build at the final pose anyway:
+``LevelOutcome.fixed_point_test``). Below ``translation_tolerance`` and ``rotation_tolerance`` it is
+reported as ``STEP_SIZE`` (converged); otherwise ``BACKEND`` (not converged: Open3D stopped on its
+own criterion or its iteration cap while the pose was still moving). The test needs no
+nearest-neighbour search. A non-finite transformation (Open3D's GICP can return NaN on singular
+covariances) is never returned: the level's input pose comes back with ``BACKEND_NAN``.
 
-The final correspondence set is handed to the loop as ``LevelOutcome.pairs`` (sorted by source
-index), so the diagnostics do not search again.
+The final correspondence set is handed back as ``LevelOutcome.pairs`` (sorted by source index),
+so the diagnostics do not search again.
 """
 
 from __future__ import annotations

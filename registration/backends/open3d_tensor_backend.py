@@ -1,35 +1,29 @@
 """Open3D tensor backend: the whole pyramid run by ``o3d.t.pipelines.registration.multi_scale_icp`` (Open3D 0.20).
 
-Unlike the other backends (one ``run_level`` call per level), this one defines ``run_pyramid``: the
-loop hands it all levels at once and Open3D runs them coarse to fine in one call. The loop then
-computes our diagnostics on our finest level's clouds at the returned pose, as for every backend.
+Unlike the level-by-level backends (``LevelBackend.run_level``), this one implements ``run``
+itself: Open3D runs every level, coarse to fine, in one call. The loop then computes our
+diagnostics on our finest level's clouds at the returned pose, as for every backend. The
+measurements behind the choices below are in docs/measurements.md ("The Open3D tensor backend").
 
 What Open3D is given
 --------------------
-*Clouds.* Our finest level's prepared, centred clouds (``ICP._level_clouds`` of the last level:
-our voxel grid, our normals), in float64. Their voxel size goes to Open3D as ``-1`` (no
-downsampling), so Open3D's finest scale is exactly our finest level, point for point: its final
-correspondence set is handed back as ``LevelOutcome.pairs`` and the diagnostics do not search
-again. The coarser levels' voxel sizes precede it in ``voxel_sizes``; Open3D builds those scales
-itself by voxel-downsampling the next finer scale (its own grid, cells ``floor(p / v)``, averaging
-all attributes), so the coarse clouds differ slightly from our native loop's (which voxelises the
-raw cloud). Open3D 0.20 averages in float32 precision (checked: 1234.567891 m comes back
-2e-5 m off); on the centred clouds (|p| < 60 m on the lidar pair) that is below 4e-6 m, and only
-on the coarse scales. Open3D needs strictly decreasing voxel sizes: equal sizes on two levels (a pyramid that
-only changes the gate) and stride pyramids (``stride > 1``) raise ``RegistrationError``.
-*Normals (point-to-plane).* Our target normals (``neighbours(cfg, 3, voxelised)`` neighbours;
-our Open3D KNN normals took 4.2 ms against 5.0 ms for the tensor ``estimate_normals`` on the
-6.2k-point 0.25 m lidar target, 68 against 88 ms at full resolution, and with ours Open3D and the
-diagnostics minimise the same metric). **Trap:** Open3D averages the normals into the coarse
-scales without renormalising them, and unoriented normals of opposite signs cancel: from the
-0.25 m lidar target, 17 % of the 0.5 m scale's and 23 % of the 1.0 m scale's normals had a norm
-below 0.5, which silently down-weights those points by ``|n|^2``. The normals are therefore
-flipped towards the target centroid (the origin of the centred frame) before they are handed
-over. That leaves the finest level's cost unchanged (residuals enter squared) and cut those
-shares to 1.6 % and 2.8 %; on 24 guesses (seed 1, up to 0.5 m / 10 deg) with a fixed Huber scale
-of 0.05 m it raised the runs ending within 5 cm / 0.5 deg from 16 to 24.
+*Clouds.* Our finest level's prepared, centred clouds (``pyramid.finest()``: our voxel grid, our
+normals), in float64. Their voxel size goes to Open3D as ``-1`` (no downsampling), so Open3D's
+finest scale is exactly our finest level, point for point: its final correspondence set is handed
+back as ``LevelOutcome.pairs`` and the diagnostics do not search again. The coarser levels' voxel
+sizes precede it in ``voxel_sizes``; Open3D builds those scales itself by voxel-downsampling the
+next finer scale (its own grid, cells ``floor(p / v)``, averaging all attributes, in float32), so
+the coarse clouds differ slightly from our native loop's (which voxelises the raw cloud). Open3D
+needs strictly decreasing voxel sizes: equal sizes on two levels (a pyramid that only changes the
+gate) and stride pyramids (``stride > 1``) raise ``RegistrationError`` (in ``check``).
+*Normals (point-to-plane).* Our target normals, so that Open3D and the diagnostics minimise the
+same metric. **Trap:** Open3D averages the normals into the coarse scales without renormalising
+them, and unoriented normals of opposite signs cancel, which silently down-weights those points by
+``|n|^2``. The normals are therefore flipped towards the target centroid (the origin of the
+centred frame) before they are handed over; that leaves the finest level's cost unchanged
+(residuals enter squared).
 *Gates and criteria.* ``max_correspondence_distances`` from the levels (``None``:
-``common.finite_gate``, larger than the clouds, see the timings below); ``criteria_list`` of
+``common.finite_gate``, larger than the clouds: slow, see the trap below); ``criteria_list`` of
 ``ICPConvergenceCriteria(relative_fitness=cfg.cost_tolerance, relative_rmse=cfg.cost_tolerance,
 max_iteration=level.max_iterations)``. ``cfg.threads`` (None: all cores) is applied with
 ``open3d.utility.set_max_threads`` (process-wide; Open3D ignores ``OMP_NUM_THREADS``).
@@ -39,30 +33,21 @@ Mapping of our variants
 ``point_to_point``
     ``TransformationEstimationPointToPoint()``; it has no robust kernel, so a kernel is an error.
 ``point_to_plane``
-    ``TransformationEstimationPointToPlane(kernel)``. The tensor kernels' weights
-    (``RobustKernelImpl.h``) are ours (``registration.weighting.kernels``) up to a constant factor,
-    which does not change a Gauss-Newton step: ``huber`` -> ``HuberLoss(c)`` (``c / max(|r|, c)``),
-    ``cauchy`` -> ``CauchyLoss(c)``, ``tukey`` -> ``TukeyLoss(c)``, ``geman_mcclure`` ->
-    ``GMLoss(c^2)`` (Open3D's weight is ``k / (k + r^2)^2``, ours ``1 / (1 + (r/c)^2)^2`` times
-    ``1/c^2`` for ``k = c^2``, as in the legacy backend), and ``welsch`` -> ``GeneralizedLoss(c /
-    sqrt 2, shape < -1e7)``, Barron's ``alpha -> -inf`` limit, weight ``exp(-(r/c)^2) / s^2``.
+    ``TransformationEstimationPointToPlane(kernel)`` with the kernels that have an
+    ``"open3d_tensor"`` entry in ``Kernel.libraries`` (all five of ours: the tensor kernels'
+    weights, ``RobustKernelImpl.h``, are ours up to a constant factor, which does not change a
+    Gauss-Newton step; Welsch is ``GeneralizedLoss`` in Barron's ``alpha -> -inf`` limit).
     *Kernel scale*: ``kernel_scale`` given is used as is. With ``kernel_scale=None`` (our loop
     re-estimates it by MAD every iteration) Open3D holds one fixed kernel for the whole pyramid,
-    so the scale is estimated **once**, by ``open3d_backend._initial_scale`` (MAD of the
+    so the scale is estimated **once**, by ``open3d_backend.initial_scale`` (MAD of the
     point-to-plane residuals of the nearest neighbours within the finest gate, on the finest
     clouds, at the initial pose), and capped at a fifth of the finest voxel size: a residual of
     that size is already large for a correct pair at that sampling, whereas the MAD at a far-off
-    initial pose measures the initial error. Measured on the lidar pair (pyramid 1.0 / 0.5 /
-    0.25 m, gate 1 m, 12 guesses up to 0.5 m / 10 deg): the uncapped once-estimated scales were
-    0.18-0.59 m, against 0.06 m for our loop's final MAD scale, and 5 of the 12 runs ended near
-    the least-squares optimum, 0.9-1.1 deg off (translation within 1.7 cm); capped (0.05 m) all 12
-    ended within 1.2 cm / 0.21 deg, as our loop and the legacy backend do with per-level MAD
-    scales, and also on a second seeded set of 12 (no kernel: 11 and 12 of 12; uncapped Huber: 7
-    and 8). Without the pyramid (0.25 m only) 7 of the 12 fail either way.
+    initial pose measures the initial error.
 ``gicp``
     Not available: Open3D 0.20's tensor pipeline has no generalized-ICP estimator
-    (``TransformationEstimationForGeneralizedICP`` exists only in the legacy pipeline); it raises
-    ``RegistrationError`` pointing to ``backend="open3d"`` / ``"small_gicp"``.
+    (``TransformationEstimationForGeneralizedICP`` exists only in the legacy pipeline); ``check``
+    raises ``RegistrationError`` pointing to ``backend="open3d"`` / ``"small_gicp"``.
 
 Options Open3D does not have (mutual check, normal gate, trimming, the Tikhonov prior,
 projective association) raise ``RegistrationError`` naming the option unless it is at its neutral
@@ -72,46 +57,34 @@ Stopping and what is reported
 -----------------------------
 Open3D's criterion compares consecutive iterations' fitness and inlier RMSE (absolute changes,
 despite the names) and ``RegistrationResult.converged`` reports whether the *finest* scale
-stopped on it; ``num_iterations`` counts all scales. We map: converged -> ``"cost_change"``
-(converged); not converged after the finest level's ``max_iterations`` -> ``"max_iterations"``;
+stopped on it; ``num_iterations`` counts all scales. We map: converged -> ``COST_CHANGE``
+(converged); not converged after the finest level's ``max_iterations`` -> ``MAX_ITERATIONS``;
 Open3D's "Singular 6x6 linear system" error (raised when the normal equations are exactly
-singular, e.g. a single plane) -> ``"singular_system"`` at the pose where it happened, as our
-loop does; no correspondences left (Open3D then returns the *identity*) ->
-``"too_few_correspondences"`` at the last pose reached (fewer than 6 final pairs also gives it);
-a non-finite transformation is never returned: the input pose comes back with
-``"backend_nan"``. Any other Open3D ``RuntimeError`` becomes a ``RegistrationError``.
-``iterations`` is the number of iterations run over all scales.
+singular, e.g. a single plane) -> ``SINGULAR`` at the pose where it happened, as our loop does; no
+correspondences left (Open3D then returns the *identity*) -> ``TOO_FEW`` at the last pose reached
+(fewer than 6 final pairs also gives it); a non-finite transformation is never returned: the input
+pose comes back with ``BACKEND_NAN``. Any other Open3D ``RuntimeError`` becomes a
+``RegistrationError``. ``iterations`` is the number of iterations run over all scales.
 
 Per-iteration records come from ``callback_after_iteration`` (Open3D 0.20 has no
 ``save_loss_log``; the callback passes ``scale_index``, ``fitness``, ``inlier_rmse`` and the
 ``transformation`` after the update). ``IterationRecord.level`` is the scale index;
 ``n_inliers`` is ``fitness * N`` with ``N`` the source size of that scale (our finest source, or
-the coarse scale rebuilt the way Open3D builds it, ~1 ms), exact because fitness is the ratio of
-those integers; ``step_translation`` / ``step_rotation`` are those of ``T_i T_(i-1)^-1``
-(Open3D left-multiplies its update); ``kernel_scale`` is the fixed scale. ``cost`` is
-``inlier_rmse**2`` for ``point_to_point``: the mean squared distance of the gated pairs at the pose
-entering the iteration, exactly our point-to-point cost. For ``point_to_plane`` it is **NaN**:
-Open3D's ``inlier_rmse`` is the point-to-*point* RMSE of the pairs, not the (weighted)
-point-to-plane cost the record's field means, and recomputing it would cost a search per
-iteration.
+the coarse scale rebuilt the way Open3D builds it), exact because fitness is the ratio of those
+integers; ``step_translation`` / ``step_rotation`` are those of ``T_i T_(i-1)^-1`` (Open3D
+left-multiplies its update); ``kernel_scale`` is the fixed scale. ``cost`` is ``inlier_rmse**2``
+for ``point_to_point``: the mean squared distance of the gated pairs at the pose entering the
+iteration, exactly our point-to-point cost. For ``point_to_plane`` it is **NaN**: Open3D's
+``inlier_rmse`` is the point-to-*point* RMSE of the pairs, not the (weighted) point-to-plane cost
+the record's field means, and recomputing it would cost a search per iteration.
 
-Measured traps and timings (lidar pair, 64.7k / 64.1k valid points, 2 cores)
------------------------------------------------------------------------------
+The radius-search trap
+----------------------
 Tensor ICP searches correspondences with ``NearestNeighborSearch.HybridSearch`` (radius = the
-gate, keeping the nearest). Its cost grows with the number of target points inside the gate (as
-if every neighbour in the radius were collected before the nearest is kept), unlike the legacy
-pipeline's KD-tree hybrid search or a KNN search. At full resolution one search took
-2.46 s at a 1 m gate (0.57 s at 0.5 m, 0.13 s at 0.25 m) against 22 ms for the tensor KNN search,
-and point-to-plane with Huber at the default 1 m gate took **142 s** (41 iterations) against
-0.75 s for the legacy backend (43 s against 0.89 s at 0.5 m). A full-resolution finest level still
-runs (there is no silent cap), but voxelise large clouds first. At 0.25 m voxels (6.2k points)
-one search takes 5 ms at a 1 m gate and 64 ms at 4 m against 1.3 ms for KNN;
-``max_correspondence_distance=None`` makes the radius span the cloud (~80 m here): 0.88 s per
-search, a brute force. End to end from the identity (median of 5, default Huber point-to-plane):
-97 ms at 0.25 m (62 ms in ``multi_scale_icp``, 11 iterations) against 35 ms for the legacy
-backend and 36 ms for our loop; 138 ms for the 1.0 / 0.5 / 0.25 m pyramid (100 ms in Open3D, 34
-iterations) against 83 and 57 ms. (Those figures include ~12 ms of building our finest level
-twice, since removed: the level built here is kept in the loop's cache for the diagnostics.)
+gate, keeping the nearest), whose cost grows with the number of target points inside the gate,
+unlike the legacy pipeline's KD-tree hybrid search or a KNN search: at full LiDAR resolution a
+registration takes minutes where the legacy backend takes a second. A full-resolution finest level
+still runs (there is no silent cap), but voxelise large clouds first.
 """
 
 from __future__ import annotations
@@ -246,7 +219,7 @@ class Open3DTensorBackend(BackendBase):
     dims = (3,)
     variants = ("point_to_point", "point_to_plane")
     # multi_scale_icp keeps one kernel for the whole pyramid: its MAD scale is estimated once, at the
-    # initial pose, and capped at finest voxel / 5 (module docstring; README "3D")
+    # initial pose, and capped at finest voxel / 5 (module docstring; docs/measurements.md)
     recommended = {
         "point_to_point": {"kernel": "none", "max_correspondence_distance": 0.5},
         "point_to_plane": {"kernel": "huber", "max_correspondence_distance": 1.0},

@@ -1,4 +1,4 @@
-"""small_gicp backend: one pyramid level run by ``small_gicp.align`` (small_gicp 1.0.1).
+"""small_gicp backend: one pyramid level at a time by ``small_gicp.align`` (small_gicp 1.0.1).
 
 Mapping of our variants
 -----------------------
@@ -11,30 +11,28 @@ Mapping of our variants
 ``rotation_tolerance``. small_gicp minimises with Levenberg-Marquardt and re-searches the
 correspondences at every outer iteration.
 
-``ICP`` and ``GICP`` minimise our costs (GICP reaches our loop's pose to 1e-16 on the same
-covariances). ``PLANE_ICP`` does not quite: its factor (``plane_icp_factor.hpp``) minimises
-``sum ||n * (q - T p)||^2`` with an *element-wise* product, which equals the point-to-plane cost
-``sum (n . (q - T p))^2`` only for axis-aligned normals and otherwise also penalises in-plane
-offsets. Its optimum differs from ours (3.6e-5 m on the tests' room corner with one oblique
-panel, 6.5 mm / 0.09 deg on the lidar pair at 0.25 m voxels, both without a kernel); the
-diagnostics at its pose are ours, in the true point-to-plane metric.
+``ICP`` and ``GICP`` minimise our costs. ``PLANE_ICP`` does not quite: its factor
+(``plane_icp_factor.hpp``) minimises ``sum ||n * (q - T p)||^2`` with an *element-wise* product,
+which equals the point-to-plane cost ``sum (n . (q - T p))^2`` only for axis-aligned normals and
+otherwise also penalises in-plane offsets, so its optimum differs slightly from ours
+(docs/measurements.md); the diagnostics at its pose are ours, in the true point-to-plane metric.
 
-Features (``features``, called by the loop's preparation of each level): small_gicp 1.0.1's
-Python ``PointCloud`` has no way to take normals or covariances from arrays (its ``normals()`` /
-``covs()`` return copies; only ``estimate_normals`` / ``estimate_covariances`` fill them). So for
-this backend small_gicp estimates them, once per level, with our ``normal_k`` neighbours (the same
-PCA of the same k-neighbourhoods; small_gicp regularises covariances to eigenvalues
-``(1e-3, 1, 1)`` as we do: on the lidar pair they agree with Open3D's to 4e-8 for covariances and
-1e-15 for normal directions), and the copies are read back into our ``Cloud`` for the
-diagnostics. The ``PointCloud`` objects, the target ``KdTree`` (and, for VGICP, the target's
-``GaussianVoxelMap``) are kept as the level's handles: ``run_level`` aligns with them and the
-diagnostics reuse the target tree, so nothing is estimated or built twice. (With
-``min_linearity > 0`` our own normals and thinning are used, and ``run_level`` builds its own.)
+Features (``prepare``, called for each level's clouds): small_gicp 1.0.1's Python ``PointCloud``
+has no way to take normals or covariances from arrays (its ``normals()`` / ``covs()`` return
+copies; only ``estimate_normals`` / ``estimate_covariances`` fill them). So for this backend
+small_gicp estimates them, once per level, with our neighbourhood size (the same PCA of the same
+k-neighbourhoods; small_gicp regularises covariances to eigenvalues ``(1e-3, 1, 1)`` as we do), and
+the copies are read back into our ``Cloud`` for the diagnostics. The ``PointCloud`` objects, the
+target ``KdTree`` (and, for VGICP, the target's ``GaussianVoxelMap``) are kept as the clouds'
+handles: ``run_level`` aligns with them and the diagnostics reuse the target tree, so nothing is
+estimated or built twice. (With ``min_linearity > 0`` our own normals and thinning are used, and
+``run_level`` builds its own objects.)
 
 VGICP: with ``vgicp_resolution`` set (variant ``gicp`` only), the target is a
 ``GaussianVoxelMap`` of that cell size built from the target's points and covariances, and the
-source is aligned to it (Koide et al. 2021, "Voxelized GICP"); ``max_correspondence_distance`` is
-passed but VGICP's correspondences are voxel look-ups.
+source is aligned to it (Koide et al., *Voxelized GICP for fast and accurate 3D point cloud
+registration*, ICRA 2021); ``max_correspondence_distance`` is passed but VGICP's correspondences
+are voxel look-ups.
 
 Not supported (``RegistrationError`` naming the option, unless neutral): robust kernels
 (``small_gicp.align`` exposes none), mutual check, normal gate, trimming, the Tikhonov prior,
@@ -44,18 +42,17 @@ Stopping
 --------
 small_gicp reports ``converged`` (its increment fell below the epsilons), and ``iterations``, the
 0-based index of the last iteration, so ``iterations + 1`` were run. We map: fewer than 6
-inliers -> ``"too_few_correspondences"``; converged -> ``"step_size"``; not converged after
-``max_iterations`` iterations -> ``"max_iterations"``; not converged earlier ->
-``"cost_change"``: the only other exit of small_gicp's Levenberg-Marquardt loop is ten damped
-solves in a row that could not lower the error of the current correspondences, i.e. the cost is
-at its minimum (this is what happens on noise-free data once the increment is at rounding
-level). A non-finite pose is never returned: the input pose comes back with ``"backend_nan"``.
-small_gicp returns no correspondences. After a converged ``ICP`` / ``GICP`` / VGICP run the
-diagnostics use its own final Gauss-Newton system instead (``our_system``: the same Hessian, inlier
-count and sum of squares as ours, no search); otherwise (``PLANE_ICP``, whose cost is not ours,
-or a run that did not converge) they search once, in the level's target tree
-(``LevelOutcome.matcher``). For VGICP that system is VGICP's own cost (voxel Gaussians), which is
-the metric it minimised.
+inliers -> ``TOO_FEW``; converged -> ``STEP_SIZE``; not converged after ``max_iterations``
+iterations -> ``MAX_ITERATIONS``; not converged earlier -> ``COST_CHANGE``: the only other exit of
+small_gicp's Levenberg-Marquardt loop is ten damped solves in a row that could not lower the error
+of the current correspondences, i.e. the cost is at its minimum (this is what happens on
+noise-free data once the increment is at rounding level). A non-finite pose is never returned: the
+input pose comes back with ``BACKEND_NAN``. small_gicp returns no correspondences. After a
+converged ``ICP`` / ``GICP`` / VGICP run the diagnostics use its own final Gauss-Newton system
+instead (``our_system``: the same Hessian, inlier count and sum of squares as ours, no search);
+otherwise (``PLANE_ICP``, whose cost is not ours, or a run that did not converge) they search
+once, in the level's target tree (``LevelOutcome.matcher``). For VGICP that system is VGICP's own
+cost (voxel Gaussians), which is the metric it minimised.
 """
 
 from __future__ import annotations
@@ -140,7 +137,7 @@ class SmallGICPBackend(LevelBackend):
     order = 3
     dims = (3,)
     variants = tuple(_TYPES)
-    # small_gicp has no robust kernel, so the gate is its only outlier rejection (README, "3D")
+    # small_gicp has no robust kernel, so the gate is its only outlier rejection (docs/measurements.md)
     recommended = {
         "point_to_point": {"kernel": "none", "max_correspondence_distance": 0.5},
         "point_to_plane": {"kernel": "none", "max_correspondence_distance": 0.5},

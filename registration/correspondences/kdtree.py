@@ -1,11 +1,10 @@
-"""Nearest-neighbour correspondences with a kd-tree built once per target (lesson, section 7).
+"""Nearest-neighbour correspondences with a kd-tree built once per target (Zhang, *Iterative point
+matching for registration of free-form curves and surfaces*, IJCV 1994; Friedman, Bentley & Finkel 1977).
 
-Two indexes, chosen by dimension, from measurements on this project's machine (2 cores; lidar
-pair at 0.25 m voxels, ~6k and ~13k points, one batch query of every source point):
+Two indexes, chosen by dimension (the measurements: docs/measurements.md, "Association"):
 
-* 3D: small_gicp's ``KdTree.batch_nearest_neighbor_search``, about 2x faster than scipy's
-  ``cKDTree.query`` (1.1 vs 2.0 ms at 6k points, 2.8 vs 5.0 ms at 13k); Open3D's ``core.nns``
-  knn sat in between (1.7 / 4.3 ms). Falls back to cKDTree when small_gicp is missing.
+* 3D: small_gicp's ``KdTree.batch_knn_search``, the fastest of scipy, Open3D and small_gicp here.
+  Falls back to cKDTree when small_gicp is missing.
 * 2D: scipy's ``cKDTree`` (small_gicp and Open3D are 3D only; lifting to z = 0 costs more than
   it saves on a few hundred points).
 """
@@ -17,7 +16,7 @@ import os
 import numpy as np
 from scipy.spatial import cKDTree
 
-# Below this many query points a thread pool costs more than it saves (measured on 2 cores).
+# Below this many query points a thread pool costs more than it saves (docs/measurements.md).
 _PARALLEL_FROM = 20000
 _PARALLEL_BUILD_FROM = 4000
 
@@ -43,7 +42,7 @@ class KDTreeMatcher:
         self.threads = threads
         self.dim = int(target_points.shape[1])
         if self.dim == 3 and _sg is not None:
-            # a parallel build pays from a few thousand points (6k: 1.08 ms on one thread, 0.61 on two)
+            # a parallel build pays from a few thousand points
             nb = threads or ((os.cpu_count() or 1) if self.n_target >= _PARALLEL_BUILD_FROM else 1)
             self.sg_tree = _sg.KdTree(np.asarray(target_points, dtype=np.float64), int(nb))
             self.tree = None
@@ -80,8 +79,8 @@ class KDTreeMatcher:
         threads = self.threads or (-1 if n >= _PARALLEL_FROM else 1)
         if self.sg_tree is not None:
             nt = threads if threads > 0 else 2
-            # batch_knn_search returns arrays (batch_nearest_neighbor_search returns Python lists,
-            # 30 % slower at 6k points); indices come as uint64 with -1 for "none"
+            # batch_knn_search returns arrays (batch_nearest_neighbor_search returns Python lists);
+            # indices come as uint64 with -1 for "none"
             idx, d2 = self.sg_tree.batch_knn_search(query, 1, nt)
             idx = idx[:, 0].astype(np.int64)
             dist = np.sqrt(d2[:, 0])

@@ -1,4 +1,5 @@
-"""Projective correspondences for ordered 2D scans (lesson, section 7).
+"""Projective correspondences for ordered 2D scans and spinning 3D LiDARs (Blais & Levine, PAMI 1995;
+Rusinkiewicz & Levoy, *Efficient variants of the ICP algorithm*, 3DIM 2001, "projection").
 
 Each transformed source point is projected into the target scan's beam geometry: its bearing in
 the target sensor frame gives a beam number, and the nearest target point among the beams within
@@ -106,7 +107,7 @@ class SphericalProjectiveMatcher:
     target's elevation range, ``cols`` azimuth bins over 360 deg); each pixel keeps its nearest
     return. A query point is projected the same way and matched to the nearest target point in a
     ``(2 row_window + 1) x (2 window + 1)`` pixel neighbourhood (azimuth wraps around): O(N) per
-    iteration, no tree (lesson, section 7; as in range-image odometry, e.g. Behley & Stachniss,
+    iteration, no tree (as in range-image odometry, e.g. Behley & Stachniss,
     *Efficient surfel-based SLAM using 3D laser range data in urban environments*, RSS 2018).
 
     Parameters

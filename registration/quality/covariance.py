@@ -1,4 +1,6 @@
-"""Covariance of the estimate, ``sigma^2 (J^T W J)^-1`` (lesson, section 8, eq. Cov(xi)).
+"""Covariance of the estimate, ``sigma^2 (J^T W J)^-1``: the Gauss-Newton (inverse Hessian) covariance of a
+least-squares fit (Bengtsson & Baerveldt, *Robot localization based on scan-matching: estimating the
+covariance matrix for the IDC algorithm*, RAS 2003).
 
 ``sigma^2`` is estimated from the weighted residuals as ``sum(w r^2) / (sum(w) - k)``. This is the
 Gauss-Newton (Hessian) covariance; it ignores correspondence uncertainty, so it is optimistic

@@ -1,4 +1,4 @@
-"""Degeneracy detection from the Gauss-Newton Hessian (lesson, sections 7 and 8).
+"""Degeneracy detection from the Gauss-Newton Hessian.
 
 The raw ``H`` mixes units (translation in m, rotation in rad), so its condition number depends on
 the scene's size. We compare eigenvalues of the *scaled* Hessian ``S^-1 H S^-1`` with

@@ -1,4 +1,4 @@
-"""Quality gates (lesson, section 8): pass or fail, and why."""
+"""Quality gates: pass or fail, and one reason per failed gate (the figures are ``Diagnostics``')."""
 
 from __future__ import annotations
 

@@ -35,7 +35,7 @@ class Variant:
     dims : tuple of int
         The spatial dimensions (2, 3) the metric applies to.
     defaults : mapping
-        The recommended options when a user names only this variant (measured: README).
+        The recommended options when a user names only this variant (why: docs/measurements.md).
     reference : str
         The paper the metric and its solver follow.
     order : int

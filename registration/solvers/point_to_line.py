@@ -20,7 +20,7 @@ VARIANTS.register(Variant(
     description="distance of each source point to the target's local line (2D scans)",
     solver=PointToLine,
     dims=(2,),
-    # Cauchy with a MAD scale: the best of the kernels on the ACES relations (README, "2D")
+    # Cauchy with a MAD scale: the best of the kernels on the ACES relations (docs/measurements.md)
     defaults={"kernel": "cauchy", "max_correspondence_distance": 0.5},
     reference="Censi, An ICP variant using a point-to-line metric, ICRA 2008",
     order=2,

@@ -1,7 +1,7 @@
-"""Priors added to the Gauss-Newton system of any solver (lesson, section 7).
+"""Priors added to the Gauss-Newton system of any solver.
 
 * Tikhonov regularisation ``lambda ||xi||^2`` where ``xi = log(T T_init^-1)`` is the whole motion
-  away from the initial guess (lesson, section 7: at the first iteration this is exactly
+  away from the initial guess (Tikhonov regularisation; at the first iteration this is exactly
   ``lambda ||xi||^2`` on the step). Regularising the total motion rather than each increment
   gives the loop one fixed objective: a weakly observable direction (along a corridor) stays
   where the initial guess put it instead of drifting a little every iteration.

@@ -307,9 +307,8 @@ class RerunInspector:
     separate_pairs : {"timelines", "entities"}
         How ``start_pair`` keeps registrations apart: own timelines (``name/iteration``; the viewer
         shows one pair at a time) or own entity subtrees (``pairs/name/...`` on shared timelines).
-        rerun-sdk's memory grows faster than the data with the number of distinct timelines (about
-        0.5 GB after 120 timeline pairs of ACES scans, and more than linearly): use ``"entities"``
-        beyond a few dozen registrations.
+        rerun-sdk's memory grows faster than the data with the number of distinct timelines (more
+        than linearly, docs/measurements.md): use ``"entities"`` beyond a few dozen registrations.
 
     Notes
     -----

@@ -8,7 +8,8 @@ import numpy as np
 def normal_gate(
     source_normals_t: np.ndarray, target_normals: np.ndarray, max_angle_deg: float
 ) -> np.ndarray:
-    """Normal-compatibility gate ``|n_s . n_t| >= cos(theta_max)`` (lesson, section 5).
+    """Normal-compatibility gate ``|n_s . n_t| >= cos(theta_max)`` (Pulli, *Multiview registration for
+    large data sets*, 3DIM 1999; Rusinkiewicz & Levoy 2001).
 
     Parameters
     ----------

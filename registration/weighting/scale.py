@@ -51,8 +51,8 @@ def kernel_scale_floor(cfg: ScaleOptions, voxel: float | None) -> tuple[float, f
     Why: far from the solution the MAD of the many pairs that already fit (the ground) sets a
     scale of millimetres, and IRLS then treats every wall still a metre from its place as an
     outlier and crawls (weights ~ c / |r|, an L1 regime); residuals below the sampling resolution
-    are no evidence of an outlier. The README ("Speed") has the measurements behind the choice of
-    the voxel size as the starting floor.
+    are no evidence of an outlier. docs/measurements.md ("The loop") has the measurements behind
+    the choice of the voxel size as the starting floor.
     """
     end = 0.005 if cfg.kernel_scale_min is None else cfg.kernel_scale_min
     if cfg.kernel_scale_min is not None or voxel is None:

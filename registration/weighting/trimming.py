@@ -1,8 +1,8 @@
-"""Trimmed ICP: keep the share alpha of the pairs with the smallest distance (lesson, section 5).
+"""Trimmed ICP: keep the share alpha of the pairs with the smallest distance.
 
 Chetverikov et al., *The Trimmed Iterative Closest Point algorithm*, ICPR 2002. Trimming ranks by
-Euclidean pair distance, whatever the metric, as the lesson's listings and libpointmatcher's
-TrimmedDistOutlierFilter do: a wrong pair sliding along a line can have a tiny point-to-line
+Euclidean pair distance, whatever the metric, as libpointmatcher's TrimmedDistOutlierFilter
+does: a wrong pair sliding along a line can have a tiny point-to-line
 residual but not a tiny distance.
 """
 

@@ -1,5 +1,5 @@
-# The lesson's example settings (icp-variants-lesson.txt, section 9): 60 iterations, tolerance 1e-8,
-# reject distance 0.5, trim ratio 0.9, Huber 0.05 (a fixed scale).
+# Textbook 2D settings (the worked example of the ICP-variants course this project started from):
+# 60 iterations, tolerance 1e-8, reject distance 0.5, trim ratio 0.9, Huber with a fixed scale 0.05.
 variant: point_to_line
 max_iterations: 60
 cost_tolerance: 1.0e-8
