@@ -17,6 +17,7 @@ RHO = {
     "geman_mcclure": lambda r, c: (r**2 / 2) / (1 + (r / c) ** 2),
     "tukey": lambda r, c: np.where(np.abs(r) <= c, c**2 / 6 * (1 - (1 - (r / c) ** 2) ** 3), c**2 / 6),
     "welsch": lambda r, c: c**2 / 2 * (1 - np.exp(-((r / c) ** 2))),
+    "fair": lambda r, c: c**2 * (np.abs(r) / c - np.log1p(np.abs(r) / c)),
 }
 
 
@@ -45,6 +46,9 @@ EXACT = [
     ("welsch", 2.0, np.exp(-1.0)),
     ("welsch", 4.0, np.exp(-4.0)),
     ("welsch", -1.0, np.exp(-0.25)),
+    ("fair", 0.0, 1.0),
+    ("fair", 2.0, 0.5),  # 1 / (1 + 1)
+    ("fair", -6.0, 0.25),  # 1 / (1 + 3)
 ]
 
 
