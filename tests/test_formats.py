@@ -222,3 +222,13 @@ def test_importing_io_loads_no_heavy_library_and_laspy_only_for_las(tmp_path):
     """)
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
+
+
+def test_pts_blocks_with_intensity_and_colour(tmp_path):
+    """Two Leica PTS blocks (x y z intensity r g b, then x y z intensity), concatenated; a short block is refused."""
+    path = tmp_path / "scan.pts"
+    path.write_text("2\n1 2 3 -1200 10 20 30\n4 5 6 300 0 0 0\n\n1\n7.5 8 9 12\n")
+    np.testing.assert_array_equal(load_cloud(path).points, [[1, 2, 3], [4, 5, 6], [7.5, 8, 9]])
+    path.write_text("3\n1 2 3\n4 5 6\n")
+    with pytest.raises(RegistrationError, match=r"scan\.pts: PTS: a block declares 3 points but 2 lines follow"):
+        load_cloud(path)
