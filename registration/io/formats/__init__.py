@@ -4,25 +4,10 @@ Every public module of this package describes one format as a :class:`CloudForma
 it at import time; the registry imports them all on first use (``registration.registry``). Nothing
 else lists formats: ``load_cloud`` and ``save_cloud`` dispatch through the registry, and the
 messages that name the supported suffixes, like ``registration.io.cloud_suffixes()``, are built
-from it. Adding a format is one new module here plus its test::
-
-    # registration/io/formats/pts.py
-    from ...types import Cloud
-    from . import FORMATS, CloudFormat
-    from ._common import header_int, make_cloud, parse_ascii_table
-
-    def read_pts(data: bytes, name: str) -> Cloud:
-        head, _, body = data.partition(b"\n")  # the point count, then "x y z" rows
-        n = header_int(head.decode("ascii", errors="replace").strip(), name, "point count")
-        arr = parse_ascii_table(body, 3, n, name, "PTS")
-        return make_cloud(name, [arr[:, 0], arr[:, 1], arr[:, 2]], None)
-
-    FORMATS.register(CloudFormat(name="pts", description="Leica PTS point list", order=75,
-                                 suffixes=(".pts",), read_bytes=read_pts))
-
-(``tests/test_formats.py`` builds this one in a throw-away registry.) The registry tests then read
-every registered suffix, plain and wrapped, and round-trip every writer; a format without a writer
-adds a sample file to their ``SAMPLES``.
+from it. Adding a format is one new module here plus its test: ``pts.py`` (Leica PTS, a reader and
+a writer in ~90 lines) is the worked example; ``tests/test_formats.py`` builds a minimal one in a
+throw-away registry. The registry tests then read every registered suffix, plain and wrapped, and
+round-trip every writer; a format without a writer adds a sample file to their ``SAMPLES``.
 
 Readers come in two kinds:
 
