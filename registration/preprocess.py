@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol
 
 import numpy as np
@@ -387,14 +387,25 @@ class CentredFrame:
 
     source_centroid: np.ndarray
     target_centroid: np.ndarray
+    _to_centred: np.ndarray = field(init=False, repr=False)
+    _from_centred: np.ndarray = field(init=False, repr=False)
+    _to_original: np.ndarray = field(init=False, repr=False)
+    _from_original: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        from_c = translation(self.source_centroid)
+        object.__setattr__(self, "_to_centred", translation(-self.target_centroid))
+        object.__setattr__(self, "_from_centred", from_c)
+        object.__setattr__(self, "_to_original", translation(self.target_centroid))
+        object.__setattr__(self, "_from_original", lie.inverse(from_c))
 
     def centred(self, T: np.ndarray) -> np.ndarray:
         """``T_c = Tr(-c_t) T Tr(c_s)`` for a pose ``T`` between the original frames."""
-        return translation(-self.target_centroid) @ T @ translation(self.source_centroid)
+        return self._to_centred @ T @ self._from_centred
 
     def original(self, T_c: np.ndarray) -> np.ndarray:
         """The pose between the original frames for a centred pose ``T_c``."""
-        return translation(self.target_centroid) @ T_c @ lie.inverse(translation(self.source_centroid))
+        return self._to_original @ T_c @ self._from_original
 
     @property
     def sensor_origin(self) -> np.ndarray:

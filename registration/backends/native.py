@@ -15,7 +15,7 @@ from ..icp import criteria
 from ..icp.hooks import IterationState
 from ..solvers import make_pairs
 from ..types import IterationRecord
-from ..weighting import irls_weights, kernel_scale_floor
+from ..weighting import IRLS, kernel_scale_floor
 from . import BACKENDS
 from .base import LevelBackend, LevelClouds, LevelOutcome, RunContext
 
@@ -56,6 +56,7 @@ class NativeBackend(LevelBackend):
         packed = None
         if solver.needs_normals and not solver.needs_covariances and tgt.normals is not None:
             packed = np.hstack([tgt.points, tgt.normals])  # one gather per iteration instead of two
+        weigh = IRLS(cfg.kernel, cfg.kernel_scale)
         floor_start, floor_end = kernel_scale_floor(cfg, level.voxel_size)
         if li > 0:  # later levels start near the solution: no annealing (see kernel_scale_floor)
             floor_start = floor_end
@@ -65,10 +66,10 @@ class NativeBackend(LevelBackend):
             if sel.size < k:
                 stop = criteria.TOO_FEW
                 break
-            pairs = make_pairs(solver, src, tgt, src_t, sel, tidx, T[: src.dim, : src.dim], packed)
+            pairs = make_pairs(solver, src, tgt, src_t, sel, tidx, T, packed)
             # weight (IRLS kernel; gates and trimming already removed the zero-weight pairs)
             r = solver.residuals(pairs)
-            w, scale = irls_weights(r, cfg, max(floor_end, floor_start * 0.5 ** len(records)))
+            w, scale = weigh(r, max(floor_end, floor_start * 0.5 ** len(records)))
             wsum = float(w.sum())
             if wsum <= 0.0:
                 stop = criteria.TOO_FEW

@@ -184,9 +184,10 @@ class ICP:
         """
         pair = self._prepare_pair(source, target, self._validate(source, target, T, "T"), _our_features)
         finest = pair.pyramid.finest()
-        diag, _ = diagnose_level(finest.source, finest.target, finest.level, pair.T_centred, self.cfg, self.solver,
-                                 pair.frame, None, None if init is None else np.asarray(init, dtype=float))
-        return diag
+        T_init = None if init is None else np.asarray(init, dtype=float)
+        fields, _ = diagnose_level(finest.source, finest.target, finest.level, pair.T_centred, self.cfg,
+                                   self.solver, pair.frame, None, T_init)
+        return Diagnostics(**fields)
 
     # ------------------------------------------------------------------ steps
     def _validate(self, source: Cloud, target: Cloud, init: np.ndarray | None, what: str) -> np.ndarray:
@@ -262,11 +263,11 @@ class ICP:
         """
         cfg = self.cfg
         finest = pair.pyramid.finest()
-        diag, fixed_point = diagnose_level(finest.source, finest.target, finest.level, outcome.T, cfg, self.solver,
-                                           pair.frame, outcome, pair.T_init)
+        fields, fixed_point = diagnose_level(finest.source, finest.target, finest.level, outcome.T, cfg,
+                                             self.solver, pair.frame, outcome, pair.T_init)
         stop = StopReason(outcome.stop_reason if fixed_point is None else fixed_point)
         return Result(
-            **diag.__dict__,  # the diagnostics' fields, arrays already read-only
+            **fields,
             converged=stop.converged,
             stop_reason=stop,
             iterations=outcome.iterations,

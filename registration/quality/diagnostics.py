@@ -11,7 +11,7 @@ exactly the figures our loop would report at its own final pose.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -20,8 +20,8 @@ from ..correspondences import make_matcher
 from ..correspondences.associate import associate
 from ..icp import criteria
 from ..solvers import make_pairs, solve_increment
-from ..types import Cloud, Diagnostics, StopReason
-from ..weighting import irls_weights, kernel_scale_floor
+from ..types import Cloud, StopReason
+from ..weighting import IRLS, kernel_scale_floor
 from .covariance import covariance_from_hessian
 from .degeneracy import Degeneracy, analyse_degeneracy
 from .gates import evaluate_gates
@@ -33,7 +33,7 @@ if TYPE_CHECKING:
     from ..preprocess import CentredFrame
     from ..solvers import Solver
 
-__all__ = ["Diagnostics", "diagnose_level"]
+__all__ = ["diagnose_level"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,7 +52,7 @@ class _Measure:
 def diagnose_level(
     source: Cloud, target: Cloud, level: Level, T: np.ndarray, cfg: ICPConfig, solver: Solver,
     frame: CentredFrame, evidence: LevelOutcome | None = None, T_init: np.ndarray | None = None,
-) -> tuple[Diagnostics, StopReason | None]:
+) -> tuple[dict[str, Any], StopReason | None]:
     """Our diagnostics at the centred pose ``T`` on one level's prepared, centred clouds.
 
     Parameters
@@ -77,7 +77,8 @@ def diagnose_level(
 
     Returns
     -------
-    Diagnostics
+    dict
+        The fields of ``Diagnostics`` (keyword arguments of ``Diagnostics`` and ``Result``).
     StopReason or None
         When the evidence asked for a fixed-point test (``LevelOutcome.fixed_point_test``): whether
         one more Gauss-Newton step at the pose is below the tolerances (``STEP_SIZE``) or not
@@ -100,7 +101,7 @@ def diagnose_level(
         T_init=T_final if T_init is None else T_init,
         T_final=T_final,
     )
-    diag = Diagnostics(
+    fields = dict(
         T_target_source=T_final,
         n_inliers=m.n_inliers,
         fitness=fitness,
@@ -118,7 +119,7 @@ def diagnose_level(
         n_source=len(source),
         n_target=len(target),
     )
-    return diag, m.fixed_point
+    return fields, m.fixed_point
 
 
 def _from_pairs(source: Cloud, target: Cloud, level: Level, T: np.ndarray, cfg: ICPConfig, solver: Solver,
@@ -138,9 +139,9 @@ def _from_pairs(source: Cloud, target: Cloud, level: Level, T: np.ndarray, cfg: 
         H = np.zeros((k, k))
         deg = analyse_degeneracy(H, 1.0, cfg.degeneracy_threshold)
         return _Measure(0, float("inf"), H, deg, np.full((k, k), np.inf), float("inf"))
-    pairs = make_pairs(solver, source, target, src_t, sel, tidx, T[:d, :d])
+    pairs = make_pairs(solver, source, target, src_t, sel, tidx, T)
     r = solver.residuals(pairs)
-    w, _ = irls_weights(r, cfg, kernel_scale_floor(cfg, level.voxel_size)[1])
+    w, _ = IRLS(cfg.kernel, cfg.kernel_scale)(r, kernel_scale_floor(cfg, level.voxel_size)[1])
     inl = w > 0
     H, g = solver.linearize(pairs, w, r)
     fixed = None

@@ -76,7 +76,7 @@ class Solver(Protocol):
 
 
 def make_pairs(
-    solver: Solver, src: Cloud, tgt: Cloud, src_t: np.ndarray, sel: np.ndarray, tidx: np.ndarray, R: np.ndarray,
+    solver: Solver, src: Cloud, tgt: Cloud, src_t: np.ndarray, sel: np.ndarray, tidx: np.ndarray, T: np.ndarray,
     packed: np.ndarray | None = None,
 ) -> Pairs:
     """The solver's pairs from one association.
@@ -91,8 +91,9 @@ def make_pairs(
         Source points transformed by the current pose.
     sel, tidx : (K,) int arrays
         Kept source indices and their matched target indices.
-    R : (d, d) array
-        Rotation of the current pose (rotates the source covariances for GICP).
+    T : (d+1, d+1) or (d, d) array
+        The current pose, or its rotation: only the rotation is used (it rotates the source
+        covariances for GICP).
     packed : (M, 2d) array, optional
         Target ``[points | normals]`` side by side: one gather for both (point-to-line/plane).
 
@@ -100,14 +101,14 @@ def make_pairs(
     -------
     Pairs
     """
+    d = src_t.shape[1]
     if packed is not None:
         g = packed[tidx]
-        d = src.dim
         return Pairs(src_t[sel], g[:, :d], g[:, d:], None)
     info = None
     if solver.needs_covariances:
-        d = src.dim
         assert tgt.covariances is not None and src.covariances is not None  # the pyramid prepared them
+        R = T[:d, :d]
         C = tgt.covariances[tidx] + R @ src.covariances[sel] @ R.T
         # a tiny ridge keeps user-supplied singular covariances (exact planes) invertible;
         # our plane-regularised ones (eigenvalues eps, 1, 1) are far from it

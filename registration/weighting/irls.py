@@ -2,32 +2,44 @@
 
 from __future__ import annotations
 
-from typing import Protocol
-
 import numpy as np
 
-from .kernels import kernel_weights
-from .scale import mad_scale
+from .kernels import KERNELS
+from .scale import mad_sigma
 
-__all__ = ["irls_weights"]
-
-
-class KernelOptions(Protocol):
-    """The options the weights read (``ICPConfig`` has them)."""
-
-    kernel: str
-    kernel_scale: float | None
+__all__ = ["IRLS", "irls_weights"]
 
 
-def irls_weights(r: np.ndarray, cfg: KernelOptions, floor: float) -> tuple[np.ndarray, float | None]:
-    """IRLS weights of residuals ``r`` (K,) and the kernel scale used (None without a kernel).
+class IRLS:
+    """The configured kernel, looked up once: the weights and the scale of one iteration's residuals.
 
-    The scale is ``cfg.kernel_scale`` when set, else the MAD scale of ``r`` (``mad_scale``), at
-    least ``floor`` (``kernel_scale_floor``).
+    Parameters
+    ----------
+    kernel : str
+        A registered kernel name (``KERNELS``).
+    fixed_scale : float or None
+        ``cfg.kernel_scale``: used as is; None re-estimates the scale from each iteration's
+        residuals (``mad_scale``).
     """
-    if cfg.kernel == "none":
-        return np.ones_like(r), None
-    scale = cfg.kernel_scale
-    if scale is None:
-        scale = mad_scale(r, cfg.kernel, floor)
-    return kernel_weights(r, cfg.kernel, scale), scale
+
+    __slots__ = ("_weight", "_tuning", "_fixed")
+
+    def __init__(self, kernel: str, fixed_scale: float | None) -> None:
+        k = KERNELS.get(kernel)
+        self._weight = k.weight
+        self._tuning = 1.0 if k.tuning is None else k.tuning
+        self._fixed = fixed_scale
+
+    def __call__(self, r: np.ndarray, floor: float) -> tuple[np.ndarray, float | None]:
+        """``(w (K,), scale)`` for residuals ``r`` (K,); the scale is at least ``floor`` (``kernel_scale_floor``)."""
+        if self._weight is None:
+            return np.ones_like(r), None
+        scale = self._fixed
+        if scale is None:
+            scale = max(self._tuning * mad_sigma(r), floor, 1e-12)
+        return self._weight(r, scale), scale
+
+
+def irls_weights(r: np.ndarray, cfg, floor: float) -> tuple[np.ndarray, float | None]:
+    """IRLS weights of residuals ``r`` (K,) under ``cfg.kernel`` / ``cfg.kernel_scale``, and the scale used."""
+    return IRLS(cfg.kernel, cfg.kernel_scale)(r, floor)

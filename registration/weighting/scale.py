@@ -8,7 +8,7 @@ import numpy as np
 
 from .kernels import KERNELS
 
-__all__ = ["kernel_scale_floor", "mad_scale"]
+__all__ = ["kernel_scale_floor", "mad_scale", "mad_sigma"]
 
 # 1 / Phi^-1(3/4): makes the median absolute deviation a consistent estimator of a Gaussian sigma.
 _MAD_TO_SIGMA = 1.482602218505602
@@ -28,15 +28,19 @@ def mad_scale(residuals: np.ndarray, kernel: str, floor: float = 0.0) -> float:
     Edlund, *Robust registration of point sets using iteratively reweighted least squares*,
     Comput. Optim. Appl. 2014.
     """
+    tuning = KERNELS.get(kernel).tuning
+    return max((1.0 if tuning is None else tuning) * mad_sigma(residuals), floor, 1e-12)
+
+
+def mad_sigma(residuals: np.ndarray) -> float:
+    """``1.4826 * median(|r|)``: a Gaussian sigma consistent estimate from the residuals (0 for none)."""
     if residuals.size == 0:
-        return max(floor, 1e-12)
+        return 0.0
     a = np.abs(residuals)
     m = a.size // 2
     part = np.partition(a, [m - 1, m] if a.size % 2 == 0 else m)
     med = part[m] if a.size % 2 else 0.5 * (part[m - 1] + part[m])
-    sigma = _MAD_TO_SIGMA * float(med)
-    tuning = KERNELS.get(kernel).tuning
-    return max((1.0 if tuning is None else tuning) * sigma, floor, 1e-12)
+    return _MAD_TO_SIGMA * float(med)
 
 
 def kernel_scale_floor(cfg: ScaleOptions, voxel: float | None) -> tuple[float, float]:
