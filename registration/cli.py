@@ -296,7 +296,8 @@ def evaluate(
 
 @app.command()
 def study(
-    study_yaml: Annotated[Path, typer.Argument(help="Study file (studies/*.yaml): datasets x methods x perturbations")],
+    study_yaml: Annotated[Path, typer.Argument(help="Study file (datasets x methods x perturbations), or a bundled "
+                                               "study's name (" + ", ".join(resources.studies()) + ")")],
     output: Annotated[Path | None, typer.Option(help="Report folder (default: docs/studies/<name>).")] = None,
     limit: Annotated[int | None, typer.Option(min=1, help="Reduced study: at most N pairs per dataset and N initial "
                                               "guesses per level (sequence studies: N frames).")] = None,

@@ -6,10 +6,12 @@ folder; the table is printed.
 
 How it measures
 ---------------
-Each round runs one worker process per checkout (``PYTHONPATH=<checkout>``, the same interpreter
-and the same thread settings: ``OMP_NUM_THREADS`` etc. = ``--threads``), alternating which goes
-first (A B, B A, ...). A worker imports ``registration`` from its checkout and this folder's
-``bench_2d`` / ``bench_3d`` for their workload builders (``aces_cases``, ``synthetic_case``,
+Each round runs, per checkout, one worker process for the 2D workloads and one for the 3D ones, as
+the two benchmark scripts run (``PYTHONPATH=<checkout>``, the same interpreter and the same thread
+settings: ``OMP_NUM_THREADS`` etc. = ``--threads``), alternating which checkout goes first (A B,
+B A, ...): OpenMP threads left spinning by a 3D library call slow a 2D registration that follows.
+A worker imports ``registration`` from its checkout and this folder's ``bench_2d`` / ``bench_3d``
+for their workload builders (``aces_cases``, ``synthetic_case``,
 ``build_workloads``, ``our_configs``), which use only the public API, so both sides run the very
 same workloads and configurations; it times ``ICP(cfg).register(source, target, init)`` (the ICP
 object and the clouds built outside the timer, one untimed warm-up), ``--repeats`` times per
@@ -40,19 +42,22 @@ REPO = HERE.parent
 
 # ----------------------------------------------------------------------------- worker
 def _cases(args) -> list[tuple[str, str, object, list]]:
-    """(workload, configuration label, ICPConfig, [(source, target, init), ...]) of both benchmarks."""
+    """(workload, configuration label, ICPConfig, [(source, target, init), ...]) of one benchmark (``--bench``)."""
     sys.path.insert(0, str(HERE))
-    import bench_2d
-    import bench_3d
-
     from registration import resolve_config
 
     out = []
-    aces, _ = bench_2d.aces_cases(args.pairs, 5.0)
-    synth = [bench_2d.synthetic_case(args.seed, "identity")]
-    for name, cases in (("aces-180", aces), ("synthetic-1081", synth)):
-        for v in bench_2d.VARIANTS:
-            out.append((name, v, resolve_config(variant=v), [(c.source, c.target, c.init) for c in cases]))
+    if args.bench == "2d":
+        import bench_2d
+
+        aces, _ = bench_2d.aces_cases(args.pairs, 5.0)
+        synth = [bench_2d.synthetic_case(args.seed, "identity")]
+        for name, cases in (("aces-180", aces), ("synthetic-1081", synth)):
+            for v in bench_2d.VARIANTS:
+                out.append((name, v, resolve_config(variant=v), [(c.source, c.target, c.init) for c in cases]))
+        return out
+    import bench_3d
+
     ns = argparse.Namespace(workloads=args.workloads_3d, seed=args.seed, sim_voxel=0.25, inits=["identity"])
     wls, _ = bench_3d.build_workloads(ns)
     for wl in wls:
@@ -90,12 +95,12 @@ def worker(args) -> int:
 
 
 # ----------------------------------------------------------------------------- driver
-def _run_side(checkout: Path, args, out: Path) -> None:
+def _run_side(checkout: Path, args, out: Path, bench: str) -> None:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(checkout)
     for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         env[k] = str(args.threads)
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--out", str(out), "--repeats",
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--bench", bench, "--out", str(out), "--repeats",
            str(args.repeats), "--pairs", str(args.pairs), "--threads", str(args.threads), "--settle",
            str(args.settle), "--workloads-3d", *args.workloads_3d]
     subprocess.run(cmd, env=env, check=True, cwd=str(checkout))
@@ -111,9 +116,12 @@ def driver(args) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.rounds):
             for side in (("A", "B") if r % 2 == 0 else ("B", "A")):
-                out = Path(tmp) / f"{side}{r}.json"
-                _run_side(a if side == "A" else b, args, out)
-                results[side].append(json.loads(out.read_text()))
+                rows: dict = {}
+                for bench in ("2d", "3d"):  # one process each, as the two benchmark scripts run
+                    out = Path(tmp) / f"{side}{r}{bench}.json"
+                    _run_side(a if side == "A" else b, args, out, bench)
+                    rows.update(json.loads(out.read_text()))
+                results[side].append(rows)
             print(f"round {r + 1}/{args.rounds} done", file=sys.stderr)
     keys = list(results["A"][0])
     print(f"A = {a}\nB = {b}\n{args.rounds} rounds x {args.repeats} repeats, {args.threads} threads, "
@@ -145,6 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workloads-3d", nargs="*", default=["lidar-0.25", "lidar-0.5", "lidar-full", "sim-0.25"])
     ap.add_argument("--quick", action="store_true", help="2 rounds x 2 repeats, 20 pairs, lidar-0.25 only")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--bench", choices=("2d", "3d"), default="2d", help=argparse.SUPPRESS)
     ap.add_argument("--out", help=argparse.SUPPRESS)
     ap.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)

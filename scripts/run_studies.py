@@ -1,4 +1,4 @@
-"""Run the comparison studies of ``studies/`` at full size and write their reports to ``docs/studies/<name>/``.
+"""Run the bundled studies (``registration/resources/studies/``) at full size; reports to ``docs/studies/<name>/``.
 
 Usage::
 
@@ -38,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     index = ["# Comparison studies", "",
-             "Written by `scripts/run_studies.py` from the study files in `studies/` "
+             "Written by `scripts/run_studies.py` from the study files in `registration/resources/studies/` "
              f"({'full size' if args.limit is None else f'reduced: limit {args.limit}'}).", "",
              "| study | kind | runs | executed now | wall time (s) | report |", "|---|---|---:|---:|---:|---|"]
     for name in args.only:

@@ -259,3 +259,31 @@ def test_too_few_correspondences_is_reported_not_raised():
     assert not r.converged
     assert r.stop_reason == "too_few_correspondences"
     assert not r.quality.passed
+
+
+# --------------------------------------------------------------------------- diagnose: the report of any pose
+def test_diagnose_reports_what_register_reports_at_its_pose():
+    """``diagnose`` at a registration's final pose gives that registration's figures (one fresh search)."""
+    tgt = room_2d(0.03) + [1.0, 2.0]
+    src = lie.transform_points(lie.inverse(lie.from_xytheta(0.12, -0.08, np.radians(3.0))), tgt[::2])
+    res = reg.align(src, tgt, variant="point_to_line")
+    d = reg.diagnose(src, tgt, res.T_target_source, variant="point_to_line")
+    assert isinstance(d, reg.Diagnostics) and not isinstance(d, reg.Result)
+    np.testing.assert_array_equal(d.T_target_source, res.T_target_source)
+    assert abs(d.n_inliers - res.n_inliers) <= 0.01 * res.n_inliers
+    np.testing.assert_allclose(d.hessian, res.hessian, rtol=1e-2, atol=1e-6 * np.abs(res.hessian).max())
+    assert d.quality.passed and d.linearization_point == pytest.approx(res.linearization_point)
+    assert set(d.to_dict()) < set(res.to_dict())
+
+
+def test_diagnose_judges_a_wrong_pose_and_refuses_a_non_rigid_one():
+    tgt = room_2d(0.03)
+    good = reg.diagnose(tgt, tgt, np.eye(3), variant="point_to_line")
+    bad = reg.diagnose(tgt, tgt, lie.from_xytheta(0.4, 0.0, 0.2), variant="point_to_line")
+    assert good.fitness == pytest.approx(1.0) and good.inlier_rmse < 1e-9
+    assert bad.fitness < good.fitness and bad.inlier_rmse > 0.01
+    jump = reg.diagnose(tgt, tgt, lie.from_xytheta(0.4, 0.0, 0.2), variant="point_to_line", init=np.eye(3),
+                        quality={"max_translation": 0.1})
+    assert not jump.quality.passed and any("jump" in r for r in jump.quality.reasons)
+    with pytest.raises(reg.RegistrationError, match="T must be a rigid 3x3 transform"):
+        reg.diagnose(tgt, tgt, np.diag([2.0, 1.0, 1.0]))
