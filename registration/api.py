@@ -56,8 +56,8 @@ def align(
     Returns
     -------
     Result
-        ``T_target_source`` maps source points into the target frame; see ``Result`` for the
-        diagnostics.
+        ``T_target_source`` maps source points into the target frame; see ``Result`` (and
+        ``Diagnostics``, its base) for every field.
 
     Raises
     ------
@@ -111,7 +111,7 @@ def diagnose(
     -------
     Diagnostics
         ``n_inliers``, ``fitness``, ``inlier_rmse``, ``hessian``, eigen-analysis, ``covariance``,
-        ``quality`` -- each as defined in ``Result``.
+        ``quality`` -- each as defined in ``registration.types.Diagnostics``.
 
     Raises
     ------
