@@ -1,16 +1,18 @@
 """The package works installed from a wheel, outside the repository: presets, demo data, studies, the README example.
 
-The wheel is built from this checkout and installed, without its dependencies, into a fresh
-virtual environment in a temporary folder; the dependencies are the development environment's,
-reached through one ``.pth`` line (so the test needs no network). Everything then runs from a
-folder outside the repository, and the test checks that ``registration`` was imported from the
-fresh environment, not from the source tree.
+The wheel is built from a copy of this checkout's tracked files (so nothing is written into the
+checkout) and installed, without its dependencies, into a fresh virtual environment in a temporary
+folder; the dependencies are the development environment's, reached through one ``.pth`` line (so
+the test needs no network). Everything then runs from a folder outside the repository, and the test
+checks that ``registration`` was imported from the fresh environment, not from the source tree.
+The checks are one test, so that the wheel is built once whatever the number of pytest workers.
 """
 
 from __future__ import annotations
 
 import os
 import re
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -31,9 +33,18 @@ def _run(args: list[str], cwd: Path, env: dict, timeout: float = 300) -> subproc
 def installed(tmp_path_factory) -> tuple[Path, Path, dict]:
     """(the fresh environment's bin folder, a working folder outside the repository, the environment)."""
     tmp = tmp_path_factory.mktemp("wheel")
+    src = tmp / "src"
+    tracked = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, capture_output=True)
+    if tracked.returncode == 0:
+        for rel in filter(None, tracked.stdout.decode().split("\0")):
+            if (ROOT / rel).is_file():
+                (src / rel).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(ROOT / rel, src / rel)
+    else:  # not a git checkout: everything but the environments and build products
+        shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".venv", ".git", "build", "*.egg-info", "__pycache__"))
     dist = tmp / "dist"
     build = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(dist), str(ROOT)],
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(dist), str(src)],
         capture_output=True, text=True, timeout=300, cwd=tmp,
     )
     assert build.returncode == 0, build.stderr[-2000:]
@@ -55,8 +66,16 @@ def installed(tmp_path_factory) -> tuple[Path, Path, dict]:
     return bin_dir, work, env
 
 
-def test_the_package_is_imported_from_the_wheel(installed):
+def test_the_wheel_works_outside_the_repository(installed):
     bin_dir, work, env = installed
+    _imported_from_the_wheel(bin_dir, work, env)
+    _a_bundled_preset_from_the_command_line(bin_dir, work, env)
+    _the_demo_runs_on_the_bundled_data(bin_dir, work, env)
+    _a_bundled_study_by_name(bin_dir, work, env)
+    _the_readme_python_example(bin_dir, work, env)
+
+
+def _imported_from_the_wheel(bin_dir: Path, work: Path, env: dict) -> None:
     out = _run([str(bin_dir / "python"), "-c", "import registration, registration.io; print(registration.__file__)"],
                work, env)
     assert out.returncode == 0, out.stderr
@@ -64,8 +83,7 @@ def test_the_package_is_imported_from_the_wheel(installed):
     assert path.is_relative_to(bin_dir.parent) and not path.is_relative_to(ROOT), path
 
 
-def test_a_bundled_preset_from_the_command_line(installed):
-    bin_dir, work, env = installed
+def _a_bundled_preset_from_the_command_line(bin_dir: Path, work: Path, env: dict) -> None:
     where = _run([str(bin_dir / "python"), "-c",
                   "from registration import resources; print(resources.data('lidar-pair'))"], work, env)
     data = Path(where.stdout.strip())
@@ -76,23 +94,20 @@ def test_a_bundled_preset_from_the_command_line(installed):
     assert "quality: PASS" in out.stdout
 
 
-def test_the_demo_runs_on_the_bundled_data(installed):
-    bin_dir, work, env = installed
+def _the_demo_runs_on_the_bundled_data(bin_dir: Path, work: Path, env: dict) -> None:
     out = _run([str(bin_dir / "registration"), "demo"], work, env)
     assert out.returncode == 0, out.stderr
     assert "ACES" in out.stdout and "odometry" in out.stdout
 
 
-def test_a_bundled_study_by_name(installed):
-    bin_dir, work, env = installed
+def _a_bundled_study_by_name(bin_dir: Path, work: Path, env: dict) -> None:
     out = _run([str(bin_dir / "registration"), "study", "aces_2d", "--limit", "1", "--workers", "1", "--quiet",
                 "--output", str(work / "study")], work, env)
     assert out.returncode == 0, out.stderr
     assert (work / "study" / "summary.md").is_file()
 
 
-def test_the_readme_python_example(installed):
-    bin_dir, work, env = installed
+def _the_readme_python_example(bin_dir: Path, work: Path, env: dict) -> None:
     readme = (ROOT / "README.md").read_text()
     blocks = re.findall(r"```python\n(.*?)```", readme, re.S)
     assert blocks, "the README has a python example"
