@@ -14,11 +14,6 @@ from __future__ import annotations
 from ..registry import Registry
 from .base import Backend
 
-__all__ = ["BACKENDS", "Backend", "get_backend"]
+__all__ = ["BACKENDS", "Backend"]
 
 BACKENDS: Registry[Backend] = Registry("backend", discover=__name__)
-
-
-def get_backend(name: str) -> Backend:
-    """The backend called ``name`` (``RegistrationError`` listing the choices when there is none)."""
-    return BACKENDS.get(name)

@@ -31,7 +31,8 @@ class Variant:
     description : str
         The metric, in one line.
     solver : callable
-        ``() -> Solver``: a fresh, stateless solver.
+        ``() -> Solver``: a fresh, stateless solver (its ``needs_normals`` / ``needs_covariances``
+        say what preparation it needs).
     dims : tuple of int
         The spatial dimensions (2, 3) the metric applies to.
     defaults : mapping
@@ -49,16 +50,6 @@ class Variant:
     defaults: Mapping[str, Any] = field(default_factory=dict)
     reference: str = ""
     order: int = 100
-
-    @property
-    def needs_normals(self) -> bool:
-        """The target needs normals."""
-        return bool(self.solver().needs_normals)
-
-    @property
-    def needs_covariances(self) -> bool:
-        """Both clouds need per-point covariances."""
-        return bool(self.solver().needs_covariances)
 
 
 VARIANTS: Registry[Variant] = Registry("variant", discover=__name__)

@@ -7,7 +7,7 @@ import numpy as np
 from .kernels import KERNELS
 from .scale import mad_sigma
 
-__all__ = ["IRLS", "irls_weights"]
+__all__ = ["IRLS"]
 
 
 class IRLS:
@@ -39,7 +39,3 @@ class IRLS:
             scale = max(self._tuning * mad_sigma(r), floor, 1e-12)
         return self._weight(r, scale), scale
 
-
-def irls_weights(r: np.ndarray, cfg, floor: float) -> tuple[np.ndarray, float | None]:
-    """IRLS weights of residuals ``r`` (K,) under ``cfg.kernel`` / ``cfg.kernel_scale``, and the scale used."""
-    return IRLS(cfg.kernel, cfg.kernel_scale)(r, floor)
