@@ -178,8 +178,6 @@ class Pyramid:
         self.levels = list(levels)
         self._prepare = prepare
         self._needs = (needs_normals, needs_covariances, normal_gate)
-        self._normals = (normal_gate, needs_normals or normal_gate)  # (source, target)
-        self._covariances = needs_covariances
         self._by_voxel: dict[float | None, tuple[PreparedCloud, PreparedCloud]] = {}
         self._built: dict[int, LevelClouds] = {}
 
@@ -214,16 +212,17 @@ class Pyramid:
 
     def _voxel_level(self, voxel: float | None) -> tuple[PreparedCloud, PreparedCloud]:
         if voxel not in self._by_voxel:
+            needs_normals, needs_covariances, normal_gate = self._needs
             pair = []
-            roles: tuple[tuple[Role, Cloud, bool], ...] = (("source", self.source, self._normals[0]),
-                                                           ("target", self.target, self._normals[1]))
+            roles: tuple[tuple[Role, Cloud, bool], ...] = (("source", self.source, normal_gate),
+                                                           ("target", self.target, needs_normals or normal_gate))
             for role, cloud, normals in roles:
                 c = cloud if voxel is None else voxel_downsample(cloud, voxel)
                 if len(c) < lie.dof(c.dim):
                     raise RegistrationError(
                         f"{role} has {len(c)} points at voxel size {voxel}; use a smaller voxel_size"
                     )
-                pair.append(self._prepare(c, role, FeatureNeeds(normals, self._covariances, voxel is not None)))
+                pair.append(self._prepare(c, role, FeatureNeeds(normals, needs_covariances, voxel is not None)))
             self._by_voxel[voxel] = (pair[0], pair[1])
         return self._by_voxel[voxel]
 

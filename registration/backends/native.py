@@ -13,7 +13,7 @@ from .. import lie
 from ..correspondences import associate, make_matcher
 from ..icp import criteria
 from ..icp.hooks import IterationState
-from ..solvers import make_pairs
+from ..solvers import VARIANTS, make_pairs
 from ..types import IterationRecord
 from ..weighting import IRLS, kernel_scale_floor
 from . import BACKENDS
@@ -35,8 +35,6 @@ class NativeBackend(LevelBackend):
 
     @property
     def variants(self) -> tuple[str, ...]:  # type: ignore[override]
-        from ..solvers import VARIANTS
-
         return VARIANTS.names()
 
     def run_level(self, lc: LevelClouds, T: np.ndarray, ctx: RunContext, first_iteration: int) -> LevelOutcome:

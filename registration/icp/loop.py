@@ -20,15 +20,7 @@ from .._threads import single_blas_thread
 from ..backends import BACKENDS
 from ..backends.base import Backend, LevelOutcome, PreparedCloud, Prior, Pyramid, Role, RunContext
 from ..config.schema import ICPConfig
-from ..preprocess import (
-    CentredFrame,
-    FeatureNeeds,
-    centroid,
-    crop_range,
-    drop_invalid,
-    features,
-    remove_statistical_outliers,
-)
+from ..preprocess import CentredFrame, FeatureNeeds, centroid, crop_range, drop_invalid, remove_statistical_outliers
 from ..quality.diagnostics import diagnose_level
 from ..solvers import VARIANTS, make_prior
 from ..types import Cloud, Diagnostics, RegistrationError, Result, StopReason
@@ -76,10 +68,6 @@ class PreparedPair:
 
 
 CloudPreparer = Callable[[Cloud, Role, FeatureNeeds, ICPConfig], PreparedCloud]
-
-
-def _our_features(cloud: Cloud, role: Role, needs: FeatureNeeds, cfg: ICPConfig) -> PreparedCloud:
-    return PreparedCloud(features(cloud, needs, cfg))
 
 
 class ICP:
@@ -182,7 +170,9 @@ class ICP:
         -------
         Diagnostics
         """
-        pair = self._prepare_pair(source, target, self._validate(source, target, T, "T"), _our_features)
+        T0 = self._validate(source, target, T, "T")
+        # our own features whatever the configured backend: the native backend's preparation
+        pair = self._prepare_pair(source, target, T0, BACKENDS.get("native").prepare)
         finest = pair.pyramid.finest()
         T_init = None if init is None else np.asarray(init, dtype=float)
         fields, _ = diagnose_level(finest.source, finest.target, finest.level, pair.T_centred, self.cfg,
