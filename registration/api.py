@@ -64,16 +64,7 @@ def align(
     RegistrationError
         For unusable input or configuration, with a one-line message.
     """
-    src = as_cloud(source, "source")
-    tgt = as_cloud(target, "target")
-    if variant == "auto" or overrides.get("variant") == "auto":
-        from .choose import choose_variant
-
-        overrides.pop("variant", None)
-        choice = choose_variant(src, tgt)
-        variant = choice.variant
-        overrides = {**choice.overrides, **overrides}
-    cfg = resolve_config(variant=variant, config=config, dim=src.dim, **overrides)
+    src, tgt, cfg = _inputs(source, target, variant, config, overrides)
     return ICP(cfg, inspector=inspector).register(
         src, tgt, init=init, prior_pose=prior_pose, prior_information=prior_information
     )
@@ -118,7 +109,20 @@ def diagnose(
     RegistrationError
         For unusable input or configuration, with a one-line message.
     """
+    src, tgt, cfg = _inputs(source, target, variant, config, overrides)
+    return ICP(cfg).diagnose(src, tgt, np.asarray(T_target_source, dtype=float), init=init)
+
+
+def _inputs(source: np.ndarray | Cloud, target: np.ndarray | Cloud, variant: str | None,
+            config: str | Path | ICPConfig | dict | None, overrides: dict[str, Any]) -> tuple[Cloud, Cloud, ICPConfig]:
+    """Both clouds and the resolved configuration (``variant="auto"``: chosen from the data)."""
     src = as_cloud(source, "source")
     tgt = as_cloud(target, "target")
-    cfg = resolve_config(variant=variant, config=config, dim=src.dim, **overrides)
-    return ICP(cfg).diagnose(src, tgt, np.asarray(T_target_source, dtype=float), init=init)
+    if variant == "auto" or overrides.get("variant") == "auto":
+        from .choose import choose_variant
+
+        overrides.pop("variant", None)
+        choice = choose_variant(src, tgt)
+        variant = choice.variant
+        overrides = {**choice.overrides, **overrides}
+    return src, tgt, resolve_config(variant=variant, config=config, dim=src.dim, **overrides)
