@@ -8,6 +8,8 @@ block of ``x y z`` rows, 17 significant digits.
 
 from __future__ import annotations
 
+import io
+
 import numpy as np
 
 from ...types import Cloud
@@ -79,8 +81,9 @@ def read_pts(data: bytes, name: str) -> Cloud:
 
 def _write(cloud: Cloud, opt: WriteOptions) -> bytes:
     need_3d(cloud, "PTS")
-    rows = "\n".join(" ".join(f"{v:.17g}" for v in p) for p in cloud.points.tolist())
-    return f"{len(cloud)}\n{rows}\n".encode("ascii")
+    buf = io.StringIO()
+    np.savetxt(buf, cloud.points, fmt="%.17g")  # as the text format writes its rows
+    return f"{len(cloud)}\n{buf.getvalue()}".encode("ascii")
 
 
 FORMATS.register(CloudFormat(
