@@ -142,14 +142,21 @@ def _json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o)}")
 
 
-def crashed_row(spec: dict, why: str) -> dict:
-    """The row of a run whose process died: its identifiers, ``status="crashed"`` and ``error=why``.
+EmptyRow = Callable[[dict], dict]
 
-    Studies whose rows have more columns pass their own ``on_crash`` to ``execute_all``.
+
+def crashed_row(spec: dict, why: str, empty_row: EmptyRow | None = None) -> dict:
+    """The row of a run whose process died: ``status="crashed"`` and ``error=why``.
+
+    ``empty_row(spec)`` gives the study's row before its run (all its columns, nothing measured);
+    without one, the run's identifiers only.
     """
-    row = {k: spec[k] for k in ("run_id", "spec_hash", "order") if k in spec}
-    if "study" in spec:
-        row["study"] = spec["study"]
+    if empty_row is not None:
+        row = empty_row(spec)
+    else:
+        row = {k: spec[k] for k in ("run_id", "spec_hash", "order") if k in spec}
+        if "study" in spec:
+            row["study"] = spec["study"]
     row.update(status="crashed", error=why)
     return row
 
@@ -159,7 +166,7 @@ OnCrash = Callable[[dict, str], dict]
 
 
 def execute_all(specs: list[dict], fn, on_row, workers: int | None = None, scheduler=None,
-                progress: bool = True, desc: str = "", on_crash: OnCrash | None = None) -> None:
+                progress: bool = True, desc: str = "", empty_row: EmptyRow | None = None) -> None:
     """Run ``fn(spec)`` for every spec and hand each row to ``on_row`` as soon as it is finished.
 
     Parameters
@@ -178,14 +185,17 @@ def execute_all(specs: list[dict], fn, on_row, workers: int | None = None, sched
         A tqdm progress bar.
     desc : str
         The bar's label.
-    on_crash : callable, optional
-        ``on_crash(spec, why)``: the row of a run that crashed its worker (default ``crashed_row``).
+    empty_row : callable, optional
+        ``empty_row(spec)``: the study's row before a run, from which the row of a run that crashed
+        its worker is made (``crashed_row``).
     """
     from tqdm.auto import tqdm
 
     if not specs:
         return
-    on_crash = on_crash or crashed_row
+    def on_crash(spec: dict, why: str) -> dict:
+        return crashed_row(spec, why, empty_row)
+
     bar = tqdm(total=len(specs), desc=desc, disable=not progress, unit="run", smoothing=0.05)
     try:
         if scheduler is not None:
@@ -288,7 +298,7 @@ def finished_and_todo(specs: list[dict], results: dict[str, dict]) -> tuple[list
 
 
 def resume_and_execute(specs: list[dict], fn, out: Path, workers=None, scheduler=None, progress: bool = True,
-                       desc: str = "", on_crash: OnCrash | None = None) -> tuple[list[dict], int, int]:
+                       desc: str = "", empty_row: EmptyRow | None = None) -> tuple[list[dict], int, int]:
     """Run the specs not yet in ``out/runs.jsonl`` with ``fn``, appending each finished row to it.
 
     Parameters
@@ -299,7 +309,7 @@ def resume_and_execute(specs: list[dict], fn, out: Path, workers=None, scheduler
         The run function (see ``execute_all``).
     out : Path
         The output folder (created if needed).
-    workers, scheduler, progress, desc, on_crash
+    workers, scheduler, progress, desc, empty_row
         As for ``execute_all``.
 
     Returns
@@ -319,7 +329,7 @@ def resume_and_execute(specs: list[dict], fn, out: Path, workers=None, scheduler
             rows.append(row)
 
         execute_all(todo, fn, on_row, workers=workers, scheduler=scheduler, progress=progress, desc=desc,
-                    on_crash=on_crash)
+                    empty_row=empty_row)
     finally:
         appender.close()
     return rows, len(done), len(todo)

@@ -43,7 +43,6 @@ if TYPE_CHECKING:
 __all__ = [
     "BOOL_COLUMNS",
     "base_row",
-    "crashed_row",
     "dataset_levels",
     "diagnose_at",
     "execute_run",
@@ -239,13 +238,6 @@ def base_row(spec: dict) -> dict:
     }
 
 
-def crashed_row(spec: dict, why: str) -> dict:
-    """The row of a run that crashed its worker process (``status="crashed"``)."""
-    row = base_row(spec)
-    row.update(status="crashed", error=why)
-    return row
-
-
 def initial_guess(spec: dict, pair) -> tuple[np.ndarray, np.ndarray]:
     """The run's perturbation ``D`` and initial guess ``T_nominal @ D`` (orthonormalised)."""
     lv = spec["level"]
@@ -357,7 +349,7 @@ def run_pairs(study: Study, output_dir: str | Path, limit: int | None = None, wo
     out = Path(output_dir)
     specs = expand_runs(study, limit)
     rows, n_done, n_todo = resume_and_execute(specs, execute_run, out, workers, scheduler, progress, study.name,
-                                              on_crash=crashed_row)
+                                              empty_row=base_row)
     df = rows_to_frame(rows, BOOL_COLUMNS)
     df.attrs.update(executed=n_todo, reused=n_done)
     write_report(df, study, out)

@@ -412,13 +412,6 @@ def base_row(spec: dict) -> dict:
             "rel_t_err_mean": float("nan"), "rel_r_err_mean": float("nan"), "poses": [], "stamps": []}
 
 
-def crashed_row(spec: dict, why: str) -> dict:
-    """The row of a sequence run that crashed its worker process (``status="crashed"``)."""
-    row = base_row(spec)
-    row.update(status="crashed", error=why)
-    return row
-
-
 def execute_sequence_run(spec: dict) -> dict:
     """Run one method over one sequence; the row carries the poses (for the trajectory files).
 
@@ -604,7 +597,7 @@ def run_sequences(study: Study, output_dir: str | Path, limit: int | None = None
     out = Path(output_dir)
     specs = expand_sequence_runs(study, limit)
     rows, n_done, n_todo = resume_and_execute(specs, execute_sequence_run, out, workers, scheduler, progress,
-                                              study.name, on_crash=crashed_row)
+                                              study.name, empty_row=base_row)
     rows.sort(key=lambda r: tuple(r["order"]))
     plots = _write_trajectories(rows, specs, out, limit)
     df = pd.DataFrame([{k: v for k, v in r.items() if k not in ("poses", "stamps", "order")} for r in rows])
