@@ -38,14 +38,24 @@ def _read_yaml(path: str | Path) -> dict[str, Any]:
         p = resources.preset(p.name) or p  # a bundled preset, named without folder and extension
     if not p.is_file():
         raise RegistrationError(f"{path}: config file not found")
+    return read_yaml_mapping(p, "a config file must hold a mapping of option: value")
+
+
+def read_yaml_mapping(p: Path, not_a_mapping: str, error: type[RegistrationError] = RegistrationError
+                      ) -> dict[str, Any]:
+    """The mapping a YAML file (a preset, a study file) holds; an empty file is ``{}``.
+
+    Raises ``error`` with a one-line message naming ``p``: ``not valid YAML (...)``, or
+    ``not_a_mapping`` when the document is not a mapping.
+    """
     try:
         data = yaml.safe_load(p.read_text())
     except yaml.YAMLError as exc:
-        raise RegistrationError(f"{p}: not valid YAML ({str(exc).splitlines()[0]})") from None
+        raise error(f"{p}: not valid YAML ({str(exc).splitlines()[0]})") from None
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise RegistrationError(f"{p}: a config file must hold a mapping of option: value")
+        raise error(f"{p}: {not_a_mapping}")
     return data
 
 

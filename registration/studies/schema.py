@@ -43,7 +43,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-import yaml
 from pydantic import (
     AfterValidator,
     BaseModel,
@@ -58,7 +57,7 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 from .. import resources
-from ..config.load import validation_message
+from ..config.load import read_yaml_mapping, validation_message
 from ..types import RegistrationError
 from .baselines import BASELINES
 from .engine import StudyError
@@ -434,13 +433,7 @@ def study_path(path: str | Path) -> Path:
 
 
 def _read(p: Path) -> dict:
-    try:
-        raw = yaml.safe_load(p.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise StudyError(f"{p}: not valid YAML ({str(exc).splitlines()[0]})") from None
-    if not isinstance(raw, dict):
-        raise StudyError(f"{p}: a study file holds a mapping")
-    return raw
+    return read_yaml_mapping(p, "a study file holds a mapping", StudyError)
 
 
 def _check_our_configs(study: Study) -> None:
