@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 
 from ..types import RegistrationError
+from ..weighting import KERNELS
 
 # options a library backend cannot honour, with their neutral value
 _NEUTRAL = (
@@ -55,8 +56,6 @@ def check_options(backend: Any, cfg: Any, dim: int, kernels: tuple[str, ...], wh
 
 def library_kernels(library: str) -> tuple[str, ...]:
     """The registered kernels ``library`` implements (``Kernel.libraries``), in listing order."""
-    from ..weighting import KERNELS
-
     return tuple(k.name for k in KERNELS.entries() if library in k.libraries)
 
 

@@ -62,6 +62,7 @@ import numpy as np
 
 from ..correspondences.kdtree import KDTreeMatcher
 from ..icp import criteria
+from ..types import Cloud, RegistrationError
 from ..weighting import KERNELS, kernel_scale_floor, mad_scale
 from . import BACKENDS
 from .base import LevelBackend, LevelClouds, LevelOutcome, RunContext
@@ -69,7 +70,6 @@ from .common import check_options, finite_gate, library_kernels
 
 if TYPE_CHECKING:
     from ..config.schema import ICPConfig
-    from ..types import Cloud
 
 __all__ = ["Open3DBackend"]
 
@@ -199,8 +199,6 @@ class Open3DBackend(LevelBackend):
         RegistrationError
             When Open3D fails.
         """
-        from ..types import RegistrationError
-
         reg = _o3d().pipelines.registration
         cfg, source, target, level = ctx.cfg, lc.source, lc.target, lc.level
         variant = cfg.variant

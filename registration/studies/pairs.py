@@ -30,7 +30,7 @@ import numpy as np
 
 from ..config import resolve_config
 from ..evaluation import pose_error
-from ..icp import ICP
+from ..icp.loop import ICP
 from ..types import RegistrationError
 from .baselines import orthonormalize, run_baseline
 from .datasets import load_pair, pair_ids

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..icp import ICP
+from ..icp.loop import ICP
 from ..types import RegistrationError
 
 

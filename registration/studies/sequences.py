@@ -52,7 +52,7 @@ import numpy as np
 
 from .. import lie
 from ..evaluation import pose_error
-from ..icp import ICP
+from ..icp.loop import ICP
 from ..io import cloud_suffixes, load_cloud, read_carmen, read_relations, save_cloud, scan_to_cloud, write_atomic
 from ..types import Cloud, RegistrationError
 from .baselines import kiss_config, lift_points, lift_pose, orthonormalize, project_pose, run_baseline
