@@ -208,7 +208,7 @@ class QualityVerdict:
 
 
 _ARRAY_FIELDS = ("T_target_source", "hessian", "linearization_point", "eigenvalues", "eigenvectors",
-                 "degenerate_directions", "covariance")
+                 "rotation_scale", "degenerate_directions", "covariance")
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -249,9 +249,11 @@ class Diagnostics:
         Condition number of the *scaled* Hessian (rotation expressed as arc length at
         ``rotation_scale``, so both blocks are in metres): largest over smallest eigenvalue;
         ``inf`` when singular.
-    rotation_scale : float
-        RMS distance (m) of the aligned source inliers from ``linearization_point``: the length
-        that turns radians into metres when eigenvalues are compared. (Of all the finest level's
+    rotation_scale : (r,) float array
+        Lever arm (m) of each rotation axis: the RMS distance of the aligned source inliers from
+        the axis through ``linearization_point`` (2D, r = 1: the RMS radius; 3D, r = 3: about the
+        target frame's x, y, z axes). The lengths that turn radians into metres when eigenvalues
+        are compared. (Of all the finest level's
         source points when a backend reports its Hessian but not which points were inliers: the
         small_gicp backend after convergence.)
     degenerate_directions : (m, k) float array
@@ -260,7 +262,9 @@ class Diagnostics:
     covariance : (k, k) float array
         ``sigma^2 * H^-1`` with ``sigma^2`` the weighted residual variance
         ``sum(w r^2) / (sum(w) - k)``; the twist covariance in the coordinates of ``hessian``.
-        Entries along degenerate directions are large (a pseudo-inverse is not used).
+        Along each degenerate direction the information is taken as a millionth of the best
+        direction's (``quality.covariance.WEAK_INFORMATION``, scaled coordinates): the data say
+        nothing there and the pose kept its initial guess. Finite, so it can be fused.
     sigma2 : float
         The residual variance estimate used for ``covariance`` (units squared).
     quality : QualityVerdict
@@ -279,7 +283,7 @@ class Diagnostics:
     eigenvalues: np.ndarray
     eigenvectors: np.ndarray
     condition_number: float
-    rotation_scale: float
+    rotation_scale: np.ndarray
     degenerate_directions: np.ndarray
     covariance: np.ndarray
     sigma2: float

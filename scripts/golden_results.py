@@ -72,7 +72,7 @@ def _fields(res) -> dict:
         "hessian": np.array(res.hessian),
         "eigenvalues": np.array(res.eigenvalues),
         "condition_number": float(res.condition_number),
-        "rotation_scale": float(res.rotation_scale),
+        "rotation_scale": float(np.sqrt(np.mean(np.square(res.rotation_scale)))),
         "n_degenerate": int(res.degenerate_directions.shape[0]),
         "covariance": np.array(res.covariance),
         "sigma2": float(res.sigma2),

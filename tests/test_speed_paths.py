@@ -149,8 +149,9 @@ def test_small_gicp_system_equals_our_search_based_diagnostics(lidar, variant, m
     np.testing.assert_allclose(fast.hessian, slow.hessian, atol=1e-5 * scale)
     np.testing.assert_allclose(fast.eigenvalues, slow.eigenvalues, rtol=1e-4, atol=1e-6 * scale)
     np.testing.assert_allclose(fast.covariance, slow.covariance, rtol=1e-3, atol=1e-3 * np.abs(slow.covariance).max())
-    # rotation_scale: RMS radius of all source points (fast) against the inliers' (slow): 15.6 / 13.9 m
-    assert slow.rotation_scale < fast.rotation_scale < 1.25 * slow.rotation_scale
+    # rotation_scale: lever arms of all source points (fast) against the inliers' (slow)
+    assert np.all(slow.rotation_scale < fast.rotation_scale)
+    assert np.all(fast.rotation_scale < 1.25 * slow.rotation_scale)
     assert len(fast.degenerate_directions) == len(slow.degenerate_directions)
     assert fast.quality.passed == slow.quality.passed
 

@@ -55,6 +55,7 @@ class NativeBackend(LevelBackend):
         if solver.needs_normals and not solver.needs_covariances and tgt.normals is not None:
             packed = np.hstack([tgt.points, tgt.normals])  # one gather per iteration instead of two
         weigh = IRLS(cfg.kernel, cfg.kernel_scale)
+        thr = cfg.degeneracy_threshold if cfg.remap_degenerate else None
         floor_start, floor_end = kernel_scale_floor(cfg, level.voxel_size)
         if li > 0:  # later levels start near the solution: no annealing (see kernel_scale_floor)
             floor_start = floor_end
@@ -75,7 +76,7 @@ class NativeBackend(LevelBackend):
             cost = float(w @ (r * r)) / wsum
             # solve
             prior = None if add_prior is None else (lambda H, g, _T=T: add_prior(H, g, _T))
-            dT = solver.step(pairs, w, prior, r)
+            dT = solver.step(pairs, w, prior, r, thr)
             if dT is None:
                 stop = criteria.SINGULAR
                 break

@@ -117,6 +117,11 @@ class ICPConfig(_Strict):
     tikhonov: float = Field(
         0.0, ge=0, description="Tikhonov term lambda*||xi||^2 on the motion xi away from the initial guess."
     )
+    remap_degenerate: bool = Field(
+        True,
+        description="Take no step along directions the data (and prior) do not constrain, as judged by "
+                    "degeneracy_threshold (solution remapping, Zhang et al. 2016). Our loop only.",
+    )
     normals: Literal["auto", "scan", "pca"] = Field(
         "auto", description="Target normals: from scan neighbours, from a PCA of k neighbours, or auto."
     )

@@ -2,8 +2,10 @@
 
 The raw ``H`` mixes units (translation in m, rotation in rad), so its condition number depends on
 the scene's size. We compare eigenvalues of the *scaled* Hessian ``S^-1 H S^-1`` with
-``S = diag(1, ..., L, ...)``, where ``L`` is the source's RMS radius about the rotation centre:
-a rotation of ``theta`` then counts as an arc length ``L theta`` in metres. A direction whose scaled
+``S = diag(1, ..., L_a, ...)``, where ``L_a`` is the lever arm of rotation axis ``a``: the RMS
+distance of the aligned source points from that axis through the rotation centre
+(``solvers.base.rotation_scales``). A rotation of ``theta`` about ``a`` then counts as an arc
+length ``L_a theta`` in metres. A direction whose scaled
 eigenvalue is below ``threshold * lambda_max`` is weakly constrained (Gelfand et al., *Geometrically
 stable sampling for the ICP algorithm*, 3DIM 2003; Zhang et al., *On degeneracy of
 optimization-based state estimation problems*, ICRA 2016).
@@ -24,18 +26,26 @@ class Degeneracy:
     eigenvectors: np.ndarray
     condition_number: float
     degenerate_directions: np.ndarray
-    rotation_scale: float
+    rotation_scale: np.ndarray
+    #: eigenvalues (ascending) and unit eigenvectors (columns) of the scaled Hessian ``S^-1 H S^-1``
+    scaled_eigenvalues: np.ndarray
+    scaled_eigenvectors: np.ndarray
+    #: (k,) bool: which scaled eigenvectors are weak (below ``threshold`` of the largest)
+    weak: np.ndarray
+    #: (k,) the diagonal of ``S``: 1 for translation, the lever arms ``L_a`` for rotation
+    scale: np.ndarray
 
 
-def analyse_degeneracy(H: np.ndarray, rotation_scale: float, threshold: float) -> Degeneracy:
+def analyse_degeneracy(H: np.ndarray, rotation_scale: np.ndarray | float, threshold: float) -> Degeneracy:
     """Eigenvalues, condition number and weak directions of a ``(k, k)`` Hessian.
 
     Parameters
     ----------
     H : (k, k) array
         ``J^T W J`` in twist coordinates ``(translation, rotation)``.
-    rotation_scale : float
-        ``L`` (m): the length that converts radians to metres for the comparison.
+    rotation_scale : (r,) array or float
+        ``L_a`` (m) per rotation axis (r = 1 in 2D, 3 in 3D; a float for all axes): the lengths that
+        convert radians to metres for the comparison.
     threshold : float
         Relative eigenvalue below which a direction is degenerate.
     """
@@ -43,7 +53,7 @@ def analyse_degeneracy(H: np.ndarray, rotation_scale: float, threshold: float) -
     d = 2 if k == 3 else 3
     evals, evecs = np.linalg.eigh(H)
     s = np.ones(k)
-    s[d:] = max(rotation_scale, 1e-9)
+    s[d:] = np.maximum(np.asarray(rotation_scale, dtype=float), 1e-9)
     Hs = H / np.outer(s, s)
     sev, svec = np.linalg.eigh(Hs)
     top = float(sev[-1])
@@ -63,5 +73,9 @@ def analyse_degeneracy(H: np.ndarray, rotation_scale: float, threshold: float) -
         eigenvectors=evecs,
         condition_number=cond,
         degenerate_directions=dirs.reshape(-1, k),
-        rotation_scale=float(rotation_scale),
+        rotation_scale=s[d:].copy(),
+        scaled_eigenvalues=sev,
+        scaled_eigenvectors=svec,
+        weak=weak,
+        scale=s,
     )

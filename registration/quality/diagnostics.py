@@ -19,7 +19,8 @@ from .. import lie
 from ..correspondences import make_matcher
 from ..correspondences.associate import associate
 from ..icp import criteria
-from ..solvers import make_pairs, solve_increment
+from ..solvers import Truncation, make_pairs, solve_increment
+from ..solvers.base import rotation_scales
 from ..types import Cloud, StopReason
 from ..weighting import IRLS, kernel_scale_floor
 from .covariance import covariance_from_hessian
@@ -146,21 +147,21 @@ def _from_pairs(source: Cloud, target: Cloud, level: Level, T: np.ndarray, cfg: 
     H, g = solver.linearize(pairs, w, r)
     fixed = None
     if evidence is not None and evidence.fixed_point_test:
-        fixed = criteria.fixed_point(solve_increment(H, g, None), cfg)
+        thr = cfg.degeneracy_threshold if cfg.remap_degenerate else None
+        fixed = criteria.fixed_point(solve_increment(H, g, None, Truncation.for_pairs(thr, pairs.src)), cfg)
     n_in = int(inl.sum())
     rmse = float(np.sqrt(np.mean(r[inl] ** 2))) if n_in else float("inf")
-    s_in = pairs.src[inl]
-    L = float(np.sqrt(np.einsum("ij,ij->", s_in, s_in) / n_in)) if n_in else 1.0
+    L = rotation_scales(pairs.src[inl]) if n_in else 1.0
     deg = analyse_degeneracy(H, L, cfg.degeneracy_threshold)
-    cov, sigma2 = covariance_from_hessian(H, r, w, (deg.eigenvalues, deg.eigenvectors))
+    cov, sigma2 = covariance_from_hessian(H, r, w, deg)
     return _Measure(n_in, rmse, H, deg, cov, sigma2, fixed)
 
 
 def _from_system(system: GaussNewtonSystem, source: Cloud, T: np.ndarray, cfg: ICPConfig) -> _Measure:
     """From a library's own Gauss-Newton system (``LevelOutcome.system``), no search.
 
-    ``rotation_scale`` is then the RMS distance of *all* the level's aligned source points from
-    the linearisation point (the inliers are not known); ``Result.rotation_scale`` says so.
+    ``rotation_scale`` then comes from *all* the level's aligned source points (the inliers are
+    not known); ``Result.rotation_scale`` says so.
     """
     k = lie.dof(source.dim)
     H = np.asarray(system.H, dtype=float)
@@ -169,8 +170,8 @@ def _from_system(system: GaussNewtonSystem, source: Cloud, T: np.ndarray, cfg: I
     rmse = float(np.sqrt(sse / n_in)) if n_in else float("inf")
     d = source.dim
     src_t = source.points @ T[:d, :d].T + T[:d, d]
-    L = float(np.sqrt(np.mean(np.einsum("ij,ij->i", src_t, src_t))))
+    L = rotation_scales(src_t)
     deg = analyse_degeneracy(H, L, cfg.degeneracy_threshold)
-    cov, sigma2 = covariance_from_hessian(H, None, None, (deg.eigenvalues, deg.eigenvectors),
+    cov, sigma2 = covariance_from_hessian(H, None, None, deg,
                                           sigma2=sse / max(n_in - k, 1.0))
     return _Measure(n_in, rmse, H, deg, cov, sigma2)

@@ -14,10 +14,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ..registry import Registry
-from .base import Pairs, Solver, make_pairs, solve_increment
+from .base import Pairs, Solver, Truncation, make_pairs, solve_increment
 from .prior import make_prior
 
-__all__ = ["VARIANTS", "Pairs", "Solver", "Variant", "make_pairs", "make_prior", "solve_increment"]
+__all__ = ["VARIANTS", "Pairs", "Solver", "Truncation", "Variant", "make_pairs", "make_prior", "solve_increment"]
 
 
 @dataclass(frozen=True)

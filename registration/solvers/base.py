@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
@@ -71,8 +72,11 @@ class Solver(Protocol):
         """
 
     def step(self, pairs: Pairs, w: np.ndarray, prior: StepPrior | None,
-             r: np.ndarray | None = None) -> np.ndarray | None:
-        """The increment ``dT`` ((d+1, d+1)) to apply on the left, ``T <- dT @ T``; None when singular."""
+             r: np.ndarray | None = None, degeneracy_threshold: float | None = None) -> np.ndarray | None:
+        """The increment ``dT`` ((d+1, d+1)) to apply on the left, ``T <- dT @ T``; None when singular.
+
+        ``degeneracy_threshold``: directions weaker than this (``Truncation``) get no step.
+        """
 
 
 def make_pairs(
@@ -168,10 +172,78 @@ def point_jacobian(src: np.ndarray) -> np.ndarray:
     return J
 
 
-def _solve3(H: np.ndarray, g: np.ndarray) -> tuple[float, float, float] | None:
+def rotation_scales(points: np.ndarray) -> np.ndarray:
+    """Lever arm of each rotation axis: RMS distance (m) of ``points`` from the axis through the origin.
+
+    Parameters
+    ----------
+    points : (K, d) array
+        Points in the (centred) frame whose origin the rotations are taken about.
+
+    Returns
+    -------
+    (r,) array
+        2D (r = 1): the RMS radius. 3D (r = 3): the RMS distances from the x, y and z axes. A
+        rotation by ``theta`` about axis ``a`` moves the points by ``L_a theta`` metres (RMS), so
+        dividing the rotation rows of a Hessian by ``L_a`` makes every direction a length. One
+        scale for all three axes would call the roll of a long, narrow tunnel weak.
+    """
+    k_pts = max(points.shape[0], 1)
+    sq = np.einsum("ij,ij->j", points, points) / k_pts  # mean squared coordinate per axis
+    if points.shape[1] == 2:
+        return np.array([math.sqrt(float(sq.sum()))])
+    return np.sqrt(sq.sum() - sq)
+
+
+@dataclass(frozen=True, slots=True)
+class Truncation:
+    """Where a solve takes no step: the degeneracy test of ``quality.degeneracy``, applied to the step.
+
+    The system is compared in scaled coordinates ``S^-1 H S^-1`` with ``S = diag(1, .., L_a, ..)``
+    (rotation as arc length at the lever arm ``L_a`` of each axis, m), exactly as the diagnostics
+    compare it. Directions whose scaled eigenvalue is below ``threshold`` times the largest get no
+    step: the step is the least-squares solution restricted to the well-constrained eigenvectors
+    (solution remapping, Zhang, Kaess & Singh, *On degeneracy of optimization-based state
+    estimation problems*, ICRA 2016), so along a corridor the pose keeps its initial guess instead
+    of following noise.
+
+    Which directions are weak is decided on the *geometry* of the pairs (every pair with a nonzero
+    weight counted once), not on the kernel's weights: far from the optimum a redescending kernel
+    leaves few pairs with weight, and the weighted system can look weak in a direction the scene
+    constrains well. The geometry is only computed when the weighted system looks weak.
+
+    Attributes
+    ----------
+    threshold : float
+        Relative scaled eigenvalue under which a direction gets no step (``degeneracy_threshold``).
+    rotation_scale : (r,) array
+        ``L_a`` (m) per rotation axis (``rotation_scales`` of the paired source points).
+    geometry : callable or None
+        ``() -> (k, k)`` Hessian of the same pairs with unit weights (where the weight is nonzero).
+        None: the weighted system decides.
+    """
+
+    threshold: float
+    rotation_scale: np.ndarray
+    geometry: Callable[[], np.ndarray] | None = None
+
+    @staticmethod
+    def for_pairs(threshold: float | None, src: np.ndarray,
+                  geometry: Callable[[], np.ndarray] | None = None) -> Truncation | None:
+        """The truncation for pairs whose transformed source points are ``src`` ((K, d), centred)."""
+        if threshold is None or src.shape[0] == 0:
+            return None
+        return Truncation(threshold, rotation_scales(src), geometry)
+
+
+def _solve3(H: np.ndarray, g: np.ndarray, threshold: float, L: float) -> tuple[float, float, float] | None:
     """``-H^-1 g`` for a well-conditioned symmetric 3x3 by Cramer's rule on Python floats (the 2D
-    hot path: a numpy call costs more than the arithmetic). None when H is near singular, so the
-    caller falls back to the eigen-decomposition."""
+    hot path: a numpy call costs more than the arithmetic). None unless the scaled system is
+    certainly better conditioned than ``threshold``, so the caller takes the eigen path.
+
+    The test needs no eigenvalues: for the scaled matrix (``S = diag(1, 1, L)``), with eigenvalues
+    ``l1 <= l2 <= l3``, ``l2 l3 <= tr^2 / 4`` and ``l3 <= tr``, so ``l1 / l3 >= 4 det / tr^3``.
+    """
     (a, b, c), (_, e, f), (_, _, i) = H.tolist()
     g0, g1, g2 = g.tolist()
     if not (a > 0.0 and e > 0.0 and i > 0.0):
@@ -180,8 +252,9 @@ def _solve3(H: np.ndarray, g: np.ndarray) -> tuple[float, float, float] | None:
     B = c * f - b * i
     C = b * f - c * e
     det = a * A + b * B + c * C
-    # det / (a e i) is 1 for a diagonal H and 0 for a singular one; below 1e-8 use the eigen path
-    if not det > 1e-8 * a * e * i or not math.isfinite(det):
+    # the scaled matrix has det / L^2 and trace a + e + i / L^2
+    tr = a + e + i / (L * L)
+    if not det > threshold * 0.25 * tr**3 * L * L or not math.isfinite(det):
         return None
     D = a * i - c * c
     E = b * c - a * f
@@ -193,27 +266,60 @@ def _solve3(H: np.ndarray, g: np.ndarray) -> tuple[float, float, float] | None:
     )
 
 
-def solve_increment(H: np.ndarray, g: np.ndarray, prior: StepPrior | None) -> np.ndarray | None:
+def solve_increment(H: np.ndarray, g: np.ndarray, prior: StepPrior | None,
+                    truncation: Truncation | None = None) -> np.ndarray | None:
     """Solve ``(H + H_p) xi = -(g + g_p)`` and return ``exp(xi)``; None when the system is unusable.
 
-    ``prior`` is a callable ``(H, g) -> (H, g)`` adding the Tikhonov / prior-pose terms, or None.
-    The system is solved through one symmetric eigen-decomposition: directions whose eigenvalue
-    is below ``1e-10 * lambda_max`` (a corridor without a prior) get no step, the minimum-norm
-    least-squares solution, instead of a random one.
+    Parameters
+    ----------
+    H, g : (k, k), (k,) arrays
+        The Gauss-Newton system of a left increment (``Solver.linearize``).
+    prior : callable or None
+        ``(H, g) -> (H, g)`` adding the Tikhonov / prior-pose terms.
+    truncation : Truncation, optional
+        Directions that the data and the prior together do not constrain (scaled eigenvalue
+        below ``truncation.threshold`` of the largest) get no step. Without it only numerically
+        singular directions (below ``1e-10``) are left out: the minimum-norm least-squares
+        solution instead of a random one.
     """
+    H_data = H
     if prior is not None:
         H, g = prior(H, g)
-    if H.shape[0] == 3:
-        xi = _solve3(H, g)
-        if xi is not None:
-            return lie.exp_se2(xi)
+    k = H.shape[0]
+    if truncation is None:
+        thr, L = 1e-10, np.ones(1 if k == 3 else 3)
+    else:
+        thr, L = truncation.threshold, np.maximum(truncation.rotation_scale, 1e-9)
+    if k == 3:
+        xi3 = _solve3(H, g, thr, float(L[0]))
+        if xi3 is not None:
+            return lie.exp_se2(xi3)
+    if not np.all(np.isfinite(H)) or not np.all(np.isfinite(g)):
+        return None
+    s = np.ones(k)
+    s[2 if k == 3 else 3:] = L  # rotation rows: arc length at each axis' lever arm
     try:
-        lam, V = np.linalg.eigh(H)
+        lam, V = np.linalg.eigh(H / np.outer(s, s))
     except np.linalg.LinAlgError:
         return None
     top = lam[-1]
-    if not top > 0.0 or not np.isfinite(top) or not np.all(np.isfinite(g)):
+    if not top > 0.0 or not np.isfinite(top):
         return None
-    inv = np.where(lam > 1e-10 * top, 1.0 / np.where(lam > 0.0, lam, 1.0), 0.0)
-    xi = -(V @ (inv * (V.T @ g)))
+    gs = g / s
+    weak = lam <= thr * top
+    if weak.any() and truncation is not None and truncation.geometry is not None:
+        # weak by the weights: decide on the geometry (plus the prior's own terms)
+        Hg = truncation.geometry() + (H - H_data)
+        lam_g, V = np.linalg.eigh(Hg / np.outer(s, s))
+        strong = lam_g > thr * lam_g[-1]
+        # least squares on the strong subspace U: (U^T Hs U) a = -U^T gs, y = U a
+        U = V[:, strong]
+        Hr = U.T @ (H / np.outer(s, s)) @ U
+        lr, Vr = np.linalg.eigh(Hr)
+        inv = np.where(lr > 1e-10 * lr[-1], 1.0 / np.where(lr > 0.0, lr, 1.0), 0.0) if lr.size else lr
+        y = -(U @ (Vr @ (inv * (Vr.T @ (U.T @ gs)))))
+        return lie.exp(y / s)
+    # scaled system (S^-1 H S^-1) y = -S^-1 g with xi = S^-1 y; no step along the weak eigenvectors
+    inv = np.where(weak, 0.0, 1.0 / np.where(lam > 0.0, lam, 1.0))
+    xi = -(V @ (inv * (V.T @ gs))) / s
     return lie.exp(xi)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import VARIANTS, Variant
-from .base import Pairs, point_jacobian, solve_increment
+from .base import Pairs, Truncation, point_jacobian, solve_increment
 
 
 class GICP:
@@ -40,8 +40,13 @@ class GICP:
         g = wMJ.T @ e.reshape(-1)
         return 0.5 * (H + H.T), g
 
-    def step(self, pairs: Pairs, w: np.ndarray, prior, r: np.ndarray | None = None) -> np.ndarray | None:
-        return solve_increment(*self.linearize(pairs, w), prior)
+    def step(self, pairs: Pairs, w: np.ndarray, prior, r: np.ndarray | None = None,
+             degeneracy_threshold: float | None = None) -> np.ndarray | None:
+        def geometry() -> np.ndarray:  # the pairs' own constraint, every kept pair counted once
+            return self.linearize(pairs, (w > 0.0).astype(float))[0]
+
+        return solve_increment(*self.linearize(pairs, w), prior,
+                               Truncation.for_pairs(degeneracy_threshold, pairs.src, geometry))
 
 
 VARIANTS.register(Variant(

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import Pairs, solve_increment
+from .base import Pairs, Truncation, solve_increment
 
 
 def normal_residuals(pairs: Pairs) -> np.ndarray:
@@ -63,5 +63,10 @@ class PointToNormal:
         G = (Ar.T * w) @ Ar
         return G[:k, :k], G[:k, k]
 
-    def step(self, pairs: Pairs, w: np.ndarray, prior, r: np.ndarray | None = None) -> np.ndarray | None:
-        return solve_increment(*self.linearize(pairs, w, r), prior)
+    def step(self, pairs: Pairs, w: np.ndarray, prior, r: np.ndarray | None = None,
+             degeneracy_threshold: float | None = None) -> np.ndarray | None:
+        def geometry() -> np.ndarray:  # the pairs' own constraint, every kept pair counted once
+            return self.linearize(pairs, (w > 0.0).astype(float), r)[0]
+
+        return solve_increment(*self.linearize(pairs, w, r), prior,
+                               Truncation.for_pairs(degeneracy_threshold, pairs.src, geometry))

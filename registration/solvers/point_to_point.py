@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import VARIANTS, Variant
-from .base import Pairs, solve_increment
+from .base import Pairs, Truncation, solve_increment
 
 
 def procrustes(src: np.ndarray, tgt: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -90,11 +90,16 @@ class PointToPoint:
         g = np.concatenate([w @ e, w @ np.cross(s, e)])
         return H, g
 
-    def step(self, pairs: Pairs, w: np.ndarray, prior, r: np.ndarray | None = None) -> np.ndarray | None:
+    def step(self, pairs: Pairs, w: np.ndarray, prior, r: np.ndarray | None = None,
+             degeneracy_threshold: float | None = None) -> np.ndarray | None:
+        # The point-to-point Hessian is never degenerate in translation (its translation block is
+        # sum(w) I): a corridor's degeneracy is invisible to this metric, so there is nothing to
+        # truncate and the closed form is the exact minimiser.
         if prior is None:
             return procrustes(pairs.src, pairs.tgt, w)
         # the closed form has no room for a prior: take the Gauss-Newton step of the same cost
-        return solve_increment(*self.linearize(pairs, w), prior)
+        return solve_increment(*self.linearize(pairs, w), prior,
+                               Truncation.for_pairs(degeneracy_threshold, pairs.src))
 
 
 VARIANTS.register(Variant(

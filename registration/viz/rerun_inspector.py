@@ -196,7 +196,7 @@ def _transform(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     return points @ T[:d, :d].T + T[:d, d]
 
 
-def _scaled_eigen(H: np.ndarray, rotation_scale: float) -> tuple[np.ndarray, np.ndarray]:
+def _scaled_eigen(H: np.ndarray, rotation_scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Eigenpairs of the scaled Hessian ``S^-1 H S^-1`` (rotation as arc length), ascending.
 
     The eigenvectors are in scaled coordinates (translation in m, rotation in m of arc).
@@ -204,7 +204,7 @@ def _scaled_eigen(H: np.ndarray, rotation_scale: float) -> tuple[np.ndarray, np.
     k = H.shape[0]
     d = 2 if k == 3 else 3
     s = np.ones(k)
-    s[d:] = max(float(rotation_scale), 1e-9)
+    s[d:] = np.maximum(np.asarray(rotation_scale, dtype=float), 1e-9)
     return np.linalg.eigh(H / np.outer(s, s))
 
 

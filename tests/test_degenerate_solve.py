@@ -1,0 +1,125 @@
+"""The degeneracy-aware solve (solution remapping) on scenes that do not constrain every direction.
+
+Targets (issue 11): no step along the degenerate directions (the pose there within 1 mm of the
+initial guess), the constrained directions within 1 mm / 0.05 deg of the truth, the degenerate
+directions flagged, and a covariance that is finite everywhere and at least 100x larger along the
+degenerate directions than along the constrained ones; on the default settings of each variant
+whose metric can see the degeneracy (point-to-point's Hessian cannot: its translation block is
+sum(w) I).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import registration as reg
+from registration import lie
+from registration.simulate import degenerate_scene
+from registration.solvers import Truncation, solve_increment
+
+CASES = [  # scene, points, variant, translation axes that are degenerate, degenerate rotation axes
+    ("corridor", 800, "point_to_line", [0], []),
+    ("corridor", 800, "gicp", [0], []),
+    ("tunnel", 20000, "point_to_plane", [0], []),
+    ("tunnel", 20000, "gicp", [0], []),
+    ("floor", 4000, "point_to_plane", [0, 1], [2]),
+    ("floor", 4000, "gicp", [0, 1], [2]),
+]
+
+
+def _offset(d: int, kind: str) -> np.ndarray:
+    """The initial guess's error, in the target frame: only along the degenerate directions."""
+    P = np.eye(d + 1)
+    P[0, d] = 0.3  # 0.3 m along the corridor / tunnel
+    if kind == "floor":
+        P[1, d] = -0.2
+        P[:3, :3] = lie.exp(np.r_[0.0, 0.0, 0.0, 0.0, 0.0, np.radians(3.0)])[:3, :3]
+    return P
+
+
+@pytest.mark.parametrize(("kind", "n", "variant", "deg_t", "deg_r"), CASES)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_no_step_along_degenerate_directions(kind, n, variant, deg_t, deg_r, seed):
+    src, tgt, T = degenerate_scene(kind, n=n, seed=seed)
+    d = src.shape[1]
+    init = _offset(d, kind) @ T
+    res = reg.align(src, tgt, variant=variant, init=init)
+    assert res.converged, res.stop_reason
+    # the first step is bounded (it was 1.6e25 m on a corridor with the unguarded 3x3 solve)
+    assert res.history[0].step_translation < 0.05
+    # motion from the initial guess and error from the truth, as left twists in the target frame
+    moved = lie.log(res.T_target_source @ lie.inverse(init))
+    err = lie.log(res.T_target_source @ lie.inverse(T))
+    k = lie.dof(d)
+    deg = [*deg_t, *(d + (0 if d == 2 else a) for a in deg_r)]
+    con = [i for i in range(k) if i not in deg]
+    # the rotations of the left twist are about the target origin: compare the translation along the
+    # degenerate axes on the points' own scale (these scenes are centred at the origin)
+    assert np.all(np.abs(moved[deg_t]) < 1e-3), moved
+    if deg_r:
+        assert np.all(np.abs(np.degrees(moved[[d + a for a in deg_r]])) < 0.05), moved
+    con_t = [i for i in con if i < d]
+    con_r = [i for i in con if i >= d]
+    assert np.all(np.abs(err[con_t]) < 1e-3), err
+    assert np.all(np.abs(np.degrees(err[con_r])) < 0.05), err
+    # flagged, and the covariance says so: finite, and >= 100x larger along the degenerate axes
+    assert res.degenerate_directions.shape[0] == len(deg)
+    assert not res.quality.passed and any("degenerate" in r for r in res.quality.reasons)
+    cov = res.covariance
+    assert np.all(np.isfinite(cov))
+    var = np.diag(cov)
+    assert var[deg_t].min() >= 100.0 * var[con_t].max(), var
+    for i in deg_r:
+        # a rotation's variance in (m of arc)^2 at its lever arm, to compare with translations
+        L = res.rotation_scale[0 if d == 2 else i]
+        assert var[d + (0 if d == 2 else i)] * L**2 >= 100.0 * var[con_t].max(), var
+
+
+def test_remapping_can_be_switched_off():
+    """``remap_degenerate=False`` takes the plain (minimum-norm) step: the pose drifts along the corridor."""
+    src, tgt, T = degenerate_scene("corridor", n=800, seed=0)
+    init = _offset(2, "corridor") @ T
+    on = reg.align(src, tgt, variant="point_to_line", init=init)
+    off = reg.align(src, tgt, variant="point_to_line", init=init, remap_degenerate=False)
+    moved_on = abs(lie.log(on.T_target_source @ lie.inverse(init))[0])
+    moved_off = abs(lie.log(off.T_target_source @ lie.inverse(init))[0])
+    assert moved_on < 1e-3 < 0.01 < moved_off
+
+
+def test_a_strong_prior_fills_the_degenerate_direction():
+    """A prior pose with real information along the corridor pulls the pose there: the remapping
+    truncates what the data *and* the prior leave unconstrained, not what the data alone do."""
+    src, tgt, T = degenerate_scene("corridor", n=800, seed=0)
+    init = _offset(2, "corridor") @ T
+    info = np.diag([1e4, 0.0, 0.0])  # 1 cm standard deviation along x at the true pose
+    res = reg.align(src, tgt, variant="point_to_line", init=init, prior_pose=T, prior_information=info)
+    assert abs(lie.log(res.T_target_source @ lie.inverse(T))[0]) < 0.01
+
+
+def test_truncated_solve_is_the_restricted_least_squares():
+    """Exact case: H with one zero-curvature direction; the step solves the rest exactly, none there."""
+    rng = np.random.default_rng(0)
+    for k in (3, 6):
+        A = rng.normal(size=(50, k))
+        A[:, 0] = 0.0  # x is unobservable
+        H = A.T @ A
+        xi_true = rng.normal(size=k) * 0.01
+        xi_true[0] = 0.0
+        g = -H @ xi_true
+        g[0] = 0.0
+        L = np.ones(1 if k == 3 else 3)
+        dT = solve_increment(H, g, None, Truncation(1e-2, L))
+        xi = lie.log(dT)
+        np.testing.assert_allclose(xi, xi_true, atol=1e-12)
+
+
+def test_well_conditioned_systems_are_solved_exactly():
+    """Without weak directions the truncation changes nothing (2D fast path and eigen path alike)."""
+    rng = np.random.default_rng(1)
+    for k in (3, 6):
+        A = rng.normal(size=(50, k))
+        H = A.T @ A
+        g = rng.normal(size=k)
+        xi = lie.log(solve_increment(H, g, None, Truncation(1e-2, np.ones(1 if k == 3 else 3))))
+        np.testing.assert_allclose(xi, -np.linalg.solve(H, g), rtol=1e-9, atol=1e-12)
