@@ -1,7 +1,8 @@
 """Command line: ``registration align | evaluate | variants | demo``.
 
 Exit codes (all commands): 0 converged and every quality gate passed; 1 internal error; 2 bad usage
-or unreadable input; 3 did not converge; 4 converged but a quality gate failed.
+or unreadable input; 3 did not converge; 4 converged but a quality gate or a verification signal failed
+(the pose is not to be trusted).
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ EXIT_OK, EXIT_INTERNAL, EXIT_USAGE, EXIT_NOT_CONVERGED, EXIT_QUALITY = 0, 1, 2, 
 
 EXIT_HELP = (
     "Exit codes: 0 converged and every quality gate passed; 1 internal error; 2 bad usage or "
-    "unreadable input; 3 did not converge; 4 converged but a quality gate failed."
+    "unreadable input; 3 did not converge; 4 converged but a quality gate or a verification signal "
+    "failed (unverified: do not trust the pose)."
 )
 
 app = typer.Typer(
@@ -70,9 +72,11 @@ def _parse_init(spec: str | None, dim: int) -> np.ndarray | None:
     return T
 
 
-def _flag_overrides(max_distance=None, backend=None, voxel=None) -> dict:
+def _flag_overrides(max_distance=None, backend=None, voxel=None, verify=None) -> dict:
     """Command-line flags as config overrides (they win over the YAML file)."""
     out: dict = {}
+    if verify is not None:
+        out["verify"] = {"mode": verify}
     if max_distance is not None:
         out["max_correspondence_distance"] = max_distance
     if backend is not None:
@@ -118,9 +122,18 @@ def _summary(result) -> str:
     if result.is_degenerate:
         lines.append("degenerate directions (twist x,y,[z],rot): "
                      + "; ".join(np.array2string(v, precision=3) for v in result.degenerate_directions))
+    if result.verification:
+        lines.append("verification: " + "   ".join(_check_line(c) for c in result.verification))
     verdict = "PASS" if result.quality.passed else "FAIL: " + "; ".join(result.quality.reasons)
     lines.append(f"quality: {verdict}")
     return "\n".join(lines)
+
+
+def _check_line(c) -> str:
+    """``name value (ok | FAIL | skipped: why)`` for the summary."""
+    if c.passed is None:
+        return f"{c.name} skipped ({c.detail.split(': ', 1)[-1]})"
+    return f"{c.name} {c.value:.3g} ({'ok' if c.passed else 'FAIL'})"
 
 
 @app.command()
@@ -143,13 +156,15 @@ def align(
     rerun: Annotated[Path | None, typer.Option(help="Save a Rerun recording (.rrd) of every iteration.")] = None,
     rerun_spawn: Annotated[bool, typer.Option("--rerun-spawn", help="Open the Rerun viewer live.")] = False,
     plot: Annotated[Path | None, typer.Option(help="Save a PNG: before/after overlay and convergence.")] = None,
+    verify: Annotated[str | None, typer.Option(help="Verification: off | cheap (default: free space, residuals, "
+                                                    "overlap) | thorough (+ swap and restarts).")] = None,
 ) -> None:
     """Register SOURCE onto TARGET and print the pose and its quality report."""
     from .api import align as do_align
     from .types import RegistrationError
 
     src, tgt, T0, cfg, choice, warnings = _align_inputs(source, target, variant, config, init, backend, voxel,
-                                                         max_distance)
+                                                         max_distance, verify)
     insp = _inspector(rerun, rerun_spawn)
     try:
         result = do_align(src, tgt, init=T0, config=cfg, inspector=insp)
@@ -170,7 +185,7 @@ def align(
     _report(result, _payload(result, cfg, T0, choice), output, as_json, quiet)
 
 
-def _align_inputs(source, target, variant, config, init, backend, voxel, max_distance):
+def _align_inputs(source, target, variant, config, init, backend, voxel, max_distance, verify=None):
     """Both clouds, the initial pose, the configuration (and the variant choice), warnings; exit 2 on bad input."""
     from .config import resolve_config
     from .io import load_cloud
@@ -187,7 +202,7 @@ def _align_inputs(source, target, variant, config, init, backend, voxel, max_dis
             if n_bad:
                 warnings.append(f"warning: {name}: {n_bad} rows with NaN/inf are dropped")
         T0 = _parse_init(init, src.dim)
-        overrides = _flag_overrides(max_distance=max_distance, backend=backend, voxel=voxel)
+        overrides = _flag_overrides(max_distance=max_distance, backend=backend, voxel=voxel, verify=verify)
         choice = None
         if variant == "auto":
             from .choose import choose_variant
@@ -334,7 +349,8 @@ def study(
 @app.command()
 def variants() -> None:
     """List every variant, kernel, backend and option with its meaning, default and range (from the registries)."""
-    from .config.schema import ICPConfig, QualityGates
+    from .config.schema import ICPConfig, QualityGates, VerifyOptions
+    from .quality.verify import SIGNALS
     from .weighting import KERNELS
 
     typer.echo("variants:")
@@ -350,8 +366,12 @@ def variants() -> None:
     for b in BACKENDS.entries():
         dims = "/".join(f"{d}D" for d in b.dims)
         typer.echo(f"  {b.name} ({dims}; {', '.join(b.variants)}): {b.description}")
+    typer.echo("verification signals (verify.*):")
+    for sig in SIGNALS.entries():
+        typer.echo(f"  {sig.name}{' (thorough)' if sig.thorough else ''}: {sig.description}")
     typer.echo("presets: " + ", ".join(resources.presets()))
-    for title, model in (("options", ICPConfig), ("quality gates (quality.*)", QualityGates)):
+    for title, model in (("options", ICPConfig), ("quality gates (quality.*)", QualityGates),
+                         ("verification (verify.*)", VerifyOptions)):
         typer.echo(f"\n{title}:")
         for name, f in model.model_fields.items():
             rng = [f"{type(m).__name__.lower()} {getattr(m, type(m).__name__.lower(), '')}"

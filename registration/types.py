@@ -11,7 +11,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Cloud", "Diagnostics", "IterationRecord", "QualityVerdict", "Result", "RegistrationError", "StopReason"]
+__all__ = ["Check", "Cloud", "Diagnostics", "IterationRecord", "QualityVerdict", "Result", "RegistrationError",
+           "StopReason"]
 
 
 class RegistrationError(ValueError):
@@ -197,6 +198,32 @@ class IterationRecord:
 
 
 @dataclass(frozen=True)
+class Check:
+    """One verification signal measured at a pose (``registration.quality.verify``).
+
+    Attributes
+    ----------
+    name : str
+        The signal (``free_space``, ``tight_fitness``, ``reverse_overlap``, ``swap``, ``restarts``).
+    value : float
+        What was measured, in the signal's own unit (a share in [0, 1], or a round-trip error in
+        resolutions); NaN when the signal was skipped.
+    limit : float
+        The accepted bound on ``value`` (which side is accepted is the signal's: ``passed`` says).
+    passed : bool or None
+        True / False; None when the signal could not run (``detail`` says why).
+    detail : str
+        Why it failed or was skipped, in words; empty when it passed.
+    """
+
+    name: str
+    value: float
+    limit: float
+    passed: bool | None
+    detail: str = ""
+
+
+@dataclass(frozen=True)
 class QualityVerdict:
     """Pass/fail of the quality gates, with one human-readable reason per failed gate."""
 
@@ -268,7 +295,13 @@ class Diagnostics:
     sigma2 : float
         The residual variance estimate used for ``covariance`` (units squared).
     quality : QualityVerdict
-        Pass/fail against the configured quality gates, and why.
+        Pass/fail against the configured quality gates and verification signals, and why (one
+        reason per failed gate or signal).
+    resolution : float
+        The scene's length scale (m) that the verification's lengths are multiples of: the finest
+        level's voxel size, or the target's median point spacing when it is not voxelised.
+    verification : tuple of Check
+        The verification signals measured at the pose (``ICPConfig.verify``), skipped ones included.
     n_source, n_target : int
         Points of the finest level, on which the diagnostics are computed (after dropping
         invalid points, cropping, outlier removal and voxel downsampling).
@@ -290,6 +323,8 @@ class Diagnostics:
     quality: QualityVerdict
     n_source: int
     n_target: int
+    resolution: float = float("nan")
+    verification: tuple[Check, ...] = ()
 
     def __post_init__(self) -> None:
         for name in _ARRAY_FIELDS:
@@ -299,6 +334,10 @@ class Diagnostics:
     def dim(self) -> int:
         """Spatial dimension d (2 or 3)."""
         return int(self.T_target_source.shape[0] - 1)
+
+    def check(self, name: str) -> Check | None:
+        """The verification signal called ``name``, or None when it was not measured."""
+        return next((c for c in self.verification if c.name == name), None)
 
     @property
     def is_degenerate(self) -> bool:
@@ -328,6 +367,8 @@ class Diagnostics:
                 v = [r.__dict__ for r in v]
             elif name == "quality":
                 v = {"passed": v.passed, "reasons": list(v.reasons)}
+            elif name == "verification":
+                v = [dict(c.__dict__) for c in v]
             out[name] = conv(v)
         return out
 

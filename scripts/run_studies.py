@@ -24,7 +24,7 @@ sys.path.insert(0, str(ROOT))
 from registration.io import write_atomic  # noqa: E402
 from registration.studies import load_study, run_study  # noqa: E402
 
-STUDIES = ("aces_2d", "pairs_3d", "sequences")
+STUDIES = ("aces_2d", "pairs_3d", "sequences", "verification", "verification_thorough")
 
 
 def main(argv: list[str] | None = None) -> int:

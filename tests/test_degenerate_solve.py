@@ -4,8 +4,8 @@ Targets (issue 11): no step along the degenerate directions (the pose there with
 initial guess), the constrained directions within 1 mm / 0.05 deg of the truth, the degenerate
 directions flagged, and a covariance that is finite everywhere and at least 100x larger along the
 degenerate directions than along the constrained ones; on the default settings of each variant
-whose metric can see the degeneracy (point-to-point's Hessian cannot: its translation block is
-sum(w) I).
+(point-to-point reads the degeneracy from the point-to-plane Hessian of its pairs: its own cannot
+see it, its translation block being sum(w) I).
 """
 
 from __future__ import annotations
@@ -18,13 +18,18 @@ from registration import lie
 from registration.simulate import degenerate_scene
 from registration.solvers import Truncation, solve_increment
 
-CASES = [  # scene, points, variant, translation axes that are degenerate, degenerate rotation axes
-    ("corridor", 800, "point_to_line", [0], []),
-    ("corridor", 800, "gicp", [0], []),
-    ("tunnel", 20000, "point_to_plane", [0], []),
-    ("tunnel", 20000, "gicp", [0], []),
-    ("floor", 4000, "point_to_plane", [0, 1], [2]),
-    ("floor", 4000, "gicp", [0, 1], [2]),
+CASES = [  # scene, points, variant, degenerate translation axes, degenerate rotation axes, tolerance (m, deg)
+    ("corridor", 800, "point_to_line", [0], [], (1e-3, 0.05)),
+    ("corridor", 800, "gicp", [0], [], (1e-3, 0.05)),
+    ("corridor", 800, "point_to_point", [0], [], (1e-3, 0.05)),
+    ("tunnel", 20000, "point_to_plane", [0], [], (1e-3, 0.05)),
+    ("tunnel", 20000, "gicp", [0], [], (1e-3, 0.05)),
+    # point-to-point pairs nearest samples 0.2 m apart on the tunnel's walls: its constrained
+    # directions carry that sampling bias (its covariance says so: sigma_roll ~ 0.07 deg)
+    ("tunnel", 20000, "point_to_point", [0], [], (3e-3, 0.15)),
+    ("floor", 4000, "point_to_plane", [0, 1], [2], (1e-3, 0.05)),
+    ("floor", 4000, "gicp", [0, 1], [2], (1e-3, 0.05)),
+    ("floor", 4000, "point_to_point", [0, 1], [2], (1e-3, 0.05)),
 ]
 
 
@@ -38,9 +43,9 @@ def _offset(d: int, kind: str) -> np.ndarray:
     return P
 
 
-@pytest.mark.parametrize(("kind", "n", "variant", "deg_t", "deg_r"), CASES)
+@pytest.mark.parametrize(("kind", "n", "variant", "deg_t", "deg_r", "tol"), CASES)
 @pytest.mark.parametrize("seed", [0, 1])
-def test_no_step_along_degenerate_directions(kind, n, variant, deg_t, deg_r, seed):
+def test_no_step_along_degenerate_directions(kind, n, variant, deg_t, deg_r, tol, seed):
     src, tgt, T = degenerate_scene(kind, n=n, seed=seed)
     d = src.shape[1]
     init = _offset(d, kind) @ T
@@ -61,8 +66,8 @@ def test_no_step_along_degenerate_directions(kind, n, variant, deg_t, deg_r, see
         assert np.all(np.abs(np.degrees(moved[[d + a for a in deg_r]])) < 0.05), moved
     con_t = [i for i in con if i < d]
     con_r = [i for i in con if i >= d]
-    assert np.all(np.abs(err[con_t]) < 1e-3), err
-    assert np.all(np.abs(np.degrees(err[con_r])) < 0.05), err
+    assert np.all(np.abs(err[con_t]) < tol[0]), err
+    assert np.all(np.abs(np.degrees(err[con_r])) < tol[1]), err
     # flagged, and the covariance says so: finite, and >= 100x larger along the degenerate axes
     assert res.degenerate_directions.shape[0] == len(deg)
     assert not res.quality.passed and any("degenerate" in r for r in res.quality.reasons)

@@ -132,9 +132,12 @@ def test_closed_form_point_to_point_sums_match_the_jacobian():
     np.testing.assert_allclose(g, np.einsum("n,nij,ni->j", w, J, s - q), rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize("variant", ["point_to_point", "gicp"])
+@pytest.mark.parametrize("variant", ["gicp"])
 def test_small_gicp_system_equals_our_search_based_diagnostics(lidar, variant, monkeypatch):
-    """small_gicp's own final system (converted) against our diagnostics' fresh search at its pose."""
+    """small_gicp's own final system (converted) against our diagnostics' fresh search at its pose.
+
+    (Point-to-point is not here: it reads the scene's constraint from the target normals, which
+    small_gicp's system does not carry, so its diagnostics always search.)"""
     src, tgt, _ = lidar
     kw = dict(variant=variant, backend="small_gicp", voxel_size=0.25, kernel="none", trim_ratio=1.0,
               max_correspondence_distance=1.0)

@@ -351,3 +351,40 @@ def test_a_run_that_kills_its_worker_is_recorded_as_crashed():
     by_id = {r["run_id"]: r for r in rows}
     assert sorted(by_id) == ["0", "1", "2"] and len(rows) == 3
     assert by_id["2"]["status"] == "crashed" and by_id["0"]["status"] == by_id["1"]["status"] == "ok"
+
+
+def test_verdict_table_counts_false_accepts_and_rejects_exactly():
+    """Exact case: 4 right runs (1 rejected) and 4 wrong (2 accepted, 1 of them gross) in one dataset."""
+    from registration.studies.verdicts import verdict_table
+
+    rows = []
+    for i, (t_err, passed) in enumerate([(0.01, True), (0.02, True), (0.03, True), (0.04, False),
+                                         (0.2, True), (0.5, True), (0.15, False), (2.0, False)]):
+        rows.append({"status": "ok", "dataset": "d.1" if i % 2 else "d.2", "method_kind": "ours",
+                     "success": t_err < 0.1,
+                     "t_err": t_err, "r_err_deg": 0.0, "t_ok": 0.1, "r_ok": 1.0, "quality_passed": passed,
+                     "gates_passed": True, "o3d_fitness": 0.9})
+    t = verdict_table(pd.DataFrame(rows), ours_only=True)
+    ours = t[(t["verdict"] == "ours: gates + verification") & (t["group"] == "all")].iloc[0]
+    assert (ours["right"], ours["wrong"], ours["gross"]) == (4, 4, 2)  # gross: beyond 3 x t_ok
+    assert ours["false accept %"] == 50.0 and ours["false reject %"] == 25.0
+    assert ours["false accept gross %"] == 50.0  # 0.5 m accepted, 2.0 m rejected
+    assert set(t["group"]) == {"d", "all"}  # datasets grouped by the name up to the first "."
+    gates = t[(t["verdict"] == "ours: gates only (before verification)") & (t["group"] == "all")].iloc[0]
+    assert gates["false accept %"] == 100.0 and gates["false reject %"] == 0.0
+
+
+@pytest.mark.slow
+def test_reduced_verification_study_reports_the_verdict(tmp_path):
+    df = run_study(STUDIES / "verification.yaml", tmp_path, limit=1, workers=2, progress=False)
+    assert (df["status"] == "ok").all()
+    for c in ("check_free_space", "check_tight_fitness", "check_reverse_overlap", "gates_passed", "o3d_fitness"):
+        assert c in df, c
+    assert df["check_tight_fitness"].notna().all()
+    # object scans have no sensor origin: their free-space check is skipped (NaN), the others are not
+    bunny = df["dataset"].str.startswith("bunny")
+    assert df.loc[bunny, "check_free_space"].isna().all() and df.loc[~bunny, "check_free_space"].notna().all()
+    summary = (tmp_path / "summary.md").read_text()
+    assert "## Verdict: false accepts and false rejects" in summary
+    assert "| ours: gates + verification | all |" in summary
+    assert (tmp_path / "plots" / "verification_roc.png").stat().st_size > 0

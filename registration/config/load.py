@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -99,7 +100,12 @@ def resolve_config(
     merged.update(recommended_defaults(backend, chosen))
     merged.update(layer)
     where_over = "options" if not layer else where
-    merged.update({k: v for k, v in overrides.items()})
+    for k, v in overrides.items():
+        # nested sections (quality, verify): an override changes the keys it names, not the whole section
+        if isinstance(v, Mapping) and isinstance(merged.get(k), Mapping):
+            merged[k] = {**merged[k], **v}
+        else:
+            merged[k] = v
     merged["variant"] = chosen
     # a kernel switched off by a later layer must not keep an earlier layer's scale
     if merged.get("kernel") == "none" and "kernel_scale" not in layer and "kernel_scale" not in overrides:

@@ -62,6 +62,51 @@ class QualityGates(_Strict):
     fail_on_degenerate: bool = Field(True, description="A degenerate direction fails the verdict.")
 
 
+class VerifyOptions(_Strict):
+    """Verification: signals beyond the gates that tell a right alignment from a wrong local minimum.
+
+    Lengths are multiples of the scene's resolution (``Diagnostics.resolution``: the finest voxel
+    size, or the target's point spacing when not voxelised), so one setting holds from object
+    scans to street-scale LiDAR. The defaults come from labelled studies
+    (``registration/resources/studies/verification.yaml``; figures in the README).
+    """
+
+    mode: Literal["off", "cheap", "thorough"] = Field(
+        "cheap",
+        description="off: the gates only; cheap: free space, residuals, overlap; thorough: also the "
+                    "swap (round-trip) test and restarts from perturbed guesses.",
+    )
+    sensor_origin: Literal["frame", "none"] | list[float] = Field(
+        "frame",
+        description="Where the target's sensor was, in the target frame: 'frame' (its origin), 'none' "
+                    "(unknown: object scans; the free-space check is skipped) or [x, y(, z)] (m).",
+    )
+    max_free_space: float = Field(
+        0.05, ge=0, le=1,
+        description="Largest accepted share of aligned source points lying in the target's observed free space.",
+    )
+    free_space_margin: float = Field(
+        3.0, gt=0, description="A point is in free space when it is this many resolutions in front of a return."
+    )
+    min_tight_fitness: float = Field(
+        0.3, ge=0, le=1,
+        description="Smallest accepted share of source points within one resolution of the target.",
+    )
+    min_reverse_overlap: float = Field(
+        0.2, ge=0, le=1,
+        description="Smallest accepted share of target points with a source point within the distance gate.",
+    )
+    swap_tolerance: float = Field(
+        10.0, gt=0, description="Thorough: largest accepted round-trip error T_ab T_ba (resolutions) ..."
+    )
+    swap_tolerance_deg: float = Field(2.0, gt=0, description="... and degrees.")
+    restarts: int = Field(4, ge=0, le=64, description="Thorough: restarts from perturbed guesses.")
+    restart_translation: float = Field(
+        10.0, gt=0, description="Thorough: restart perturbation (resolutions) ..."
+    )
+    restart_rotation_deg: float = Field(15.0, gt=0, le=180, description="... and degrees.")
+
+
 class ICPConfig(_Strict):
     """Every option of a registration. ``registration variants`` prints this table."""
 
@@ -147,6 +192,7 @@ class ICPConfig(_Strict):
         1e-2, gt=0, lt=1, description="Relative (scaled) eigenvalue under which a direction counts as degenerate."
     )
     quality: QualityGates = Field(default_factory=QualityGates)
+    verify: VerifyOptions = Field(default_factory=VerifyOptions)
 
     @model_validator(mode="after")
     def _check(self) -> ICPConfig:

@@ -21,7 +21,7 @@ from ..backends import BACKENDS
 from ..backends.base import Backend, LevelOutcome, PreparedCloud, Prior, Pyramid, Role, RunContext
 from ..config.schema import ICPConfig
 from ..preprocess import CentredFrame, FeatureNeeds, centroid, crop_range, drop_invalid, remove_statistical_outliers
-from ..quality.diagnostics import diagnose_level
+from ..quality.diagnostics import Rerun, diagnose_level
 from ..solvers import VARIANTS, make_prior
 from ..types import Cloud, Diagnostics, RegistrationError, Result, StopReason
 from .hooks import Inspector, NullInspector
@@ -128,7 +128,8 @@ class ICP:
         pair = self.prepare(source, target, init)
         prior = self._prior(pair, prior_pose, prior_information)
         outcome = backend.run(pair.pyramid, pair.T_centred, self.context(pair.frame, prior))
-        result = self.result(pair, outcome)
+        reruns = self._reruns(pair, source, target, prior, backend) if cfg.verify.mode == "thorough" else None
+        result = self.result(pair, outcome, reruns)
         if self.inspector is not None:
             self.inspector.on_result(result)
         return result
@@ -175,8 +176,10 @@ class ICP:
         pair = self._prepare_pair(source, target, T0, BACKENDS.get("native").prepare)
         finest = pair.pyramid.finest()
         T_init = None if init is None else np.asarray(init, dtype=float)
-        fields, _ = diagnose_level(finest.source, finest.target, finest.level, pair.T_centred, self.cfg,
-                                   self.solver, pair.frame, None, T_init)
+        reruns = (self._reruns(pair, source, target, None, BACKENDS.get("native"), adopt=False)
+                  if self.cfg.verify.mode == "thorough" else None)
+        fields, _, _ = diagnose_level(finest.source, finest.target, finest.level, pair.T_centred, self.cfg,
+                                      self.solver, pair.frame, None, T_init, reruns)
         return Diagnostics(**fields)
 
     # ------------------------------------------------------------------ steps
@@ -230,6 +233,22 @@ class ICP:
         centred.setflags(write=False)  # fresh array: the Cloud takes it without a copy
         return _Prepared(cloud.with_(points=centred), c, n_drop + n_crop + n_out)
 
+    def _reruns(self, pair: PreparedPair, source: Cloud, target: Cloud, prior: Prior | None,
+                backend: Backend, adopt: bool = True) -> Rerun:
+        """The registrations the thorough verification runs: restarts on the same prepared pair
+        (its levels are already prepared), and the swapped pair from scratch."""
+        quiet = self.cfg.model_copy(update={"verify": self.cfg.verify.model_copy(update={"mode": "off"})})
+        ctx = RunContext(self.cfg, self.solver, pair.frame, prior, None)
+
+        def rerun(T0_centred: np.ndarray) -> LevelOutcome:
+            return backend.run(pair.pyramid, T0_centred, ctx)
+
+        def swap(T: np.ndarray) -> tuple[np.ndarray, bool]:
+            res = ICP(quiet).register(target, source, init=lie.inverse(T))
+            return res.T_target_source, res.converged
+
+        return Rerun(rerun, swap, adopt)
+
     def _prior(self, pair: PreparedPair, prior_pose: np.ndarray | None,
                prior_information: np.ndarray | None) -> Prior | None:
         """The Tikhonov / prior-pose term in centred coordinates, or None."""
@@ -245,7 +264,7 @@ class ICP:
             raise RegistrationError("prior_pose needs prior_information")
         return make_prior(cfg.tikhonov, pair.T_centred, prior_c, info)
 
-    def result(self, pair: PreparedPair, outcome: LevelOutcome) -> Result:
+    def result(self, pair: PreparedPair, outcome: LevelOutcome, reruns: Rerun | None = None) -> Result:
         """The frozen ``Result`` of a run: the outcome's pose and history, our diagnostics at that pose.
 
         ``register`` is ``prepare`` -> ``backend.run`` -> ``result``; the three steps are public so
@@ -253,8 +272,18 @@ class ICP:
         """
         cfg = self.cfg
         finest = pair.pyramid.finest()
-        fields, fixed_point = diagnose_level(finest.source, finest.target, finest.level, outcome.T, cfg,
-                                             self.solver, pair.frame, outcome, pair.T_init)
+        fields, fixed_point, better = diagnose_level(finest.source, finest.target, finest.level, outcome.T, cfg,
+                                                     self.solver, pair.frame, outcome, pair.T_init, reruns)
+        extras: dict = {}
+        if better is not None:
+            # a restart found a clearly better alignment: it is the result (the restarts' check says so)
+            checks = [c for c in fields["verification"] if c.name == "restarts"]
+            outcome = better
+            fields, fixed_point, _ = diagnose_level(finest.source, finest.target, finest.level, outcome.T, cfg,
+                                                    self.solver, pair.frame, outcome, pair.T_init, None)
+            kept = tuple(c for c in fields["verification"] if c.name != "restarts") + tuple(checks)
+            fields["verification"] = kept
+            extras["taken_from_restart"] = True
         stop = StopReason(outcome.stop_reason if fixed_point is None else fixed_point)
         return Result(
             **fields,
@@ -266,4 +295,5 @@ class ICP:
             n_dropped_target=pair.n_dropped_target,
             variant=cfg.variant,
             backend=cfg.backend,
+            extras=extras,
         )

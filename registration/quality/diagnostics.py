@@ -10,22 +10,26 @@ exactly the figures our loop would report at its own final pose.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .. import lie
 from ..correspondences import make_matcher
 from ..correspondences.associate import associate
+from ..correspondences.kdtree import KDTreeMatcher
 from ..icp import criteria
 from ..solvers import Truncation, make_pairs, solve_increment
 from ..solvers.base import rotation_scales
-from ..types import Cloud, StopReason
+from ..types import Cloud, RegistrationError, StopReason
 from ..weighting import IRLS, kernel_scale_floor
 from .covariance import covariance_from_hessian
 from .degeneracy import Degeneracy, analyse_degeneracy
 from .gates import evaluate_gates
+from .verify import VerifyContext, combine, run_signals
 
 if TYPE_CHECKING:
     from ..backends.base import GaussNewtonSystem, LevelOutcome
@@ -34,7 +38,7 @@ if TYPE_CHECKING:
     from ..preprocess import CentredFrame
     from ..solvers import Solver
 
-__all__ = ["diagnose_level"]
+__all__ = ["Rerun", "diagnose_level", "scene_resolution"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -48,12 +52,25 @@ class _Measure:
     covariance: np.ndarray
     sigma2: float
     fixed_point: StopReason | None = None
+    #: eigenvalues and eigenvectors of ``H`` (the degeneracy may come from another matrix)
+    eig: tuple[np.ndarray, np.ndarray] | None = None
+
+
+@dataclass(frozen=True)
+class Rerun:
+    """What the thorough verification signals may run (``VerifyContext.rerun`` / ``swap``)."""
+
+    rerun: Callable[[np.ndarray], LevelOutcome] | None = None
+    swap: Callable[[np.ndarray], tuple[np.ndarray, bool]] | None = None
+    #: a better alignment the restarts find becomes the result (registrations) or fails the pose (diagnose)
+    adopt: bool = False
 
 
 def diagnose_level(
     source: Cloud, target: Cloud, level: Level, T: np.ndarray, cfg: ICPConfig, solver: Solver,
     frame: CentredFrame, evidence: LevelOutcome | None = None, T_init: np.ndarray | None = None,
-) -> tuple[dict[str, Any], StopReason | None]:
+    reruns: Rerun | None = None,
+) -> tuple[dict[str, Any], StopReason | None, LevelOutcome | None]:
     """Our diagnostics at the centred pose ``T`` on one level's prepared, centred clouds.
 
     Parameters
@@ -75,6 +92,9 @@ def diagnose_level(
         (re-scored at ``T``), its matcher (searched once), or nothing (a fresh association).
     T_init : (d+1, d+1) array, optional
         The initial guess (original frames), for the jump gates; default: the pose itself.
+    reruns : Rerun, optional
+        Registrations the thorough verification may run (restarts, swap); without them those
+        signals say they were skipped.
 
     Returns
     -------
@@ -84,24 +104,32 @@ def diagnose_level(
         When the evidence asked for a fixed-point test (``LevelOutcome.fixed_point_test``): whether
         one more Gauss-Newton step at the pose is below the tolerances (``STEP_SIZE``) or not
         (``BACKEND``); None otherwise.
+    LevelOutcome or None
+        A better alignment the restarts found (the caller takes it and diagnoses it), or None.
     """
     T_final = frame.original(T)
-    if evidence is not None and evidence.system is not None:
+    # a library's own system is the metric's Hessian: where the scene's constraint is read from
+    # another one (point-to-point: ``Solver.geometry_hessian``), the pairs are searched instead
+    if evidence is not None and evidence.system is not None and not solver.scene_from_normals:
         m = _from_system(evidence.system, source, T, cfg)
     else:
         m = _from_pairs(source, target, level, T, cfg, solver, frame, evidence)
     deg = m.degeneracy
     fitness = m.n_inliers / max(len(source), 1)
-    verdict = evaluate_gates(
+    gates = evaluate_gates(
         cfg.quality,
         n_inliers=m.n_inliers,
         fitness=fitness,
         rmse=m.rmse,
         condition_number=deg.condition_number,
-        n_degenerate=deg.degenerate_directions.shape[0],
+        degenerate_directions=deg.degenerate_directions,
         T_init=T_final if T_init is None else T_init,
         T_final=T_final,
     )
+    resolution = scene_resolution(target, level)
+    ctx = _verify_context(source, target, level, T, cfg, frame, evidence, resolution, T_final, reruns)
+    checks = run_signals(ctx, cfg.verify.mode)
+    verdict = combine(gates, checks)
     fields = dict(
         T_target_source=T_final,
         n_inliers=m.n_inliers,
@@ -109,8 +137,8 @@ def diagnose_level(
         inlier_rmse=m.rmse,
         hessian=m.H,
         linearization_point=frame.target_centroid,
-        eigenvalues=deg.eigenvalues,
-        eigenvectors=deg.eigenvectors,
+        eigenvalues=deg.eigenvalues if m.eig is None else m.eig[0],
+        eigenvectors=deg.eigenvectors if m.eig is None else m.eig[1],
         condition_number=deg.condition_number,
         rotation_scale=deg.rotation_scale,
         degenerate_directions=deg.degenerate_directions,
@@ -119,8 +147,73 @@ def diagnose_level(
         quality=verdict,
         n_source=len(source),
         n_target=len(target),
+        resolution=resolution,
+        verification=checks,
     )
-    return fields, m.fixed_point
+    return fields, m.fixed_point, ctx.better()
+
+
+def scene_resolution(target: Cloud, level: Level) -> float:
+    """The scene's length scale (m): the level's voxel size, else the target's median point spacing.
+
+    The spacing is the median nearest-neighbour distance of up to 2000 target points (a random,
+    fixed subset) to the whole target.
+    """
+    if level.voxel_size:
+        return float(level.voxel_size)
+    pts = target.points
+    n = len(pts)
+    if n < 2:
+        return 1.0
+    sub = pts if n <= 2000 else pts[np.random.default_rng(0).choice(n, 2000, replace=False)]
+    dist, _ = cKDTree(pts).query(sub, k=2)
+    spacing = float(np.median(dist[:, 1]))
+    return spacing if spacing > 0.0 else 1.0
+
+
+def _verify_context(source: Cloud, target: Cloud, level: Level, T: np.ndarray, cfg: ICPConfig, frame: CentredFrame,
+                    evidence: LevelOutcome | None, resolution: float, T_final: np.ndarray,
+                    reruns: Rerun | None) -> VerifyContext:
+    """What the verification signals read at the pose (a kd-tree of the target, shared by all)."""
+    d = source.dim
+    matcher = None if evidence is None else evidence.matcher
+    if not isinstance(matcher, KDTreeMatcher):
+        matcher = KDTreeMatcher(target.points, cfg.threads)
+    gate = level.max_correspondence_distance
+    gate = float("inf") if gate is None else float(gate)
+    cache: dict[str, np.ndarray] = {}
+
+    def nn_distance() -> np.ndarray:
+        if "nn" not in cache:
+            src_t = source.points @ T[:d, :d].T + T[:d, d]
+            dist, idx = matcher.match(src_t, None if not np.isfinite(gate) else gate)
+            cache["nn"] = np.where(idx >= 0, dist, np.inf)
+        return cache["nn"]
+
+    def score(T_c: np.ndarray) -> float:
+        src_t = source.points @ T_c[:d, :d].T + T_c[:d, d]
+        _, idx = matcher.match(src_t, resolution)
+        return float(np.mean(idx >= 0))
+
+    origin = cfg.verify.sensor_origin
+    sensor: np.ndarray | None = None
+    if origin != "none":
+        o = np.zeros(d) if origin == "frame" else np.asarray(origin, dtype=float)
+        if o.shape != (d,):
+            raise RegistrationError(f"verify.sensor_origin must have {d} coordinates, got {len(o)}")
+        sensor = o - frame.target_centroid
+    swap = None
+    if reruns is not None and reruns.swap is not None:
+        swap_fn = reruns.swap
+
+        def swap() -> tuple[np.ndarray, bool]:
+            return swap_fn(T_final)
+
+    return VerifyContext(source=source, target=target, T=T, cfg=cfg, resolution=resolution, gate=gate,
+                         sensor_origin=sensor, nn_distance=nn_distance, score=score, T_original=T_final,
+                         rerun=None if reruns is None else reruns.rerun,
+                         swap=swap,
+                         adopt=reruns is not None and reruns.adopt)
 
 
 def _from_pairs(source: Cloud, target: Cloud, level: Level, T: np.ndarray, cfg: ICPConfig, solver: Solver,
@@ -152,9 +245,14 @@ def _from_pairs(source: Cloud, target: Cloud, level: Level, T: np.ndarray, cfg: 
     n_in = int(inl.sum())
     rmse = float(np.sqrt(np.mean(r[inl] ** 2))) if n_in else float("inf")
     L = rotation_scales(pairs.src[inl]) if n_in else 1.0
-    deg = analyse_degeneracy(H, L, cfg.degeneracy_threshold)
-    cov, sigma2 = covariance_from_hessian(H, r, w, deg)
-    return _Measure(n_in, rmse, H, deg, cov, sigma2, fixed)
+    # point-to-point: what the scene constrains is read from the point-to-plane Hessian of the same
+    # pairs (its own never looks weak); the covariance follows the same matrix
+    H_scene = solver.geometry_hessian(pairs, w)
+    H_scene = H if H_scene is None else H_scene
+    deg = analyse_degeneracy(H_scene, L, cfg.degeneracy_threshold)
+    cov, sigma2 = covariance_from_hessian(H_scene, r, w, deg)
+    eig = None if H_scene is H else np.linalg.eigh(H)
+    return _Measure(n_in, rmse, H, deg, cov, sigma2, fixed, eig)
 
 
 def _from_system(system: GaussNewtonSystem, source: Cloud, T: np.ndarray, cfg: ICPConfig) -> _Measure:

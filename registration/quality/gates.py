@@ -16,7 +16,7 @@ def evaluate_gates(
     fitness: float,
     rmse: float,
     condition_number: float,
-    n_degenerate: int,
+    degenerate_directions: np.ndarray,
     T_init: np.ndarray,
     T_final: np.ndarray,
 ) -> QualityVerdict:
@@ -30,8 +30,9 @@ def evaluate_gates(
         reasons.append(f"inlier RMSE {rmse:.4g} > {gates.max_rmse}")
     if gates.max_condition_number is not None and not condition_number <= gates.max_condition_number:
         reasons.append(f"condition number {condition_number:.3g} > {gates.max_condition_number:.3g}")
-    if gates.fail_on_degenerate and n_degenerate > 0:
-        reasons.append(f"degenerate: {n_degenerate} weakly constrained direction(s)")
+    if gates.fail_on_degenerate and len(degenerate_directions) > 0:
+        what = "; ".join(describe_direction(v) for v in degenerate_directions)
+        reasons.append(f"degenerate: the data do not constrain {what}")
     jump = lie.inverse(T_init) @ T_final
     d = jump.shape[0] - 1
     if gates.max_translation is not None:
@@ -43,3 +44,22 @@ def evaluate_gates(
         if dr > gates.max_rotation_deg:
             reasons.append(f"rotation from the initial guess {dr:.3g} deg > {gates.max_rotation_deg} deg")
     return QualityVerdict(passed=not reasons, reasons=tuple(reasons))
+
+
+def describe_direction(v: np.ndarray) -> str:
+    """A weak twist direction in words: ``translation along (1.00, 0.00)`` or ``rotation about (0, 0, 1)``.
+
+    ``v`` is a unit twist ``(translation, rotation)`` of ``Diagnostics.degenerate_directions``;
+    the larger part names it (a mixed one names both).
+    """
+    k = v.shape[0]
+    d = 2 if k == 3 else 3
+    t, r = v[:d], v[d:]
+    nt, nr = float(np.linalg.norm(t)), float(np.linalg.norm(r))
+    parts = []
+    if nt >= 0.1:
+        parts.append("translation along (" + ", ".join(f"{round(x / nt, 2) + 0.0:.2f}" for x in t) + ")")
+    if nr >= 0.1:
+        axis = ", ".join(f"{round(x / nr, 2) + 0.0:.2f}" for x in r)
+        parts.append("the rotation" if d == 2 else f"rotation about ({axis})")
+    return " with ".join(parts)

@@ -57,6 +57,9 @@ class Solver(Protocol):
     name: str
     needs_normals: bool
     needs_covariances: bool
+    #: what the scene constrains is read from ``geometry_hessian`` (target normals), not from the
+    #: metric's own Hessian
+    scene_from_normals: bool
 
     def translation_metric(self, pairs: Pairs) -> np.ndarray | None:
         """``(K, d, d)`` matrices ``A_j`` of the translation rows of the normal equations,
@@ -64,6 +67,10 @@ class Solver(Protocol):
 
     def residuals(self, pairs: Pairs) -> np.ndarray:
         """(K,) residuals of the minimised metric (metres; Mahalanobis norm for GICP)."""
+
+    def geometry_hessian(self, pairs: Pairs, w: np.ndarray) -> np.ndarray | None:
+        """The Hessian that says what the scene constrains, when it is not the metric's own
+        (point-to-point: the point-to-plane Hessian of the same pairs); None otherwise."""
 
     def linearize(self, pairs: Pairs, w: np.ndarray, r: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Gauss-Newton ``(H, g)`` with ``H = J^T W J`` ((k, k)) and ``g = J^T W r`` ((k,)).
@@ -226,6 +233,9 @@ class Truncation:
     threshold: float
     rotation_scale: np.ndarray
     geometry: Callable[[], np.ndarray] | None = None
+    #: decide on ``geometry`` even when the weighted system looks well constrained (point-to-point,
+    #: whose own Hessian never looks weak)
+    always_geometry: bool = False
 
     @staticmethod
     def for_pairs(threshold: float | None, src: np.ndarray,
@@ -234,6 +244,20 @@ class Truncation:
         if threshold is None or src.shape[0] == 0:
             return None
         return Truncation(threshold, rotation_scales(src), geometry)
+
+
+def has_weak_direction(H: np.ndarray, threshold: float, L: np.ndarray) -> bool:
+    """Whether the scaled ``H`` (``Truncation``'s scaling) has an eigenvalue below ``threshold`` of its largest."""
+    k = H.shape[0]
+    s = np.ones(k)
+    s[2 if k == 3 else 3:] = np.maximum(L, 1e-9)
+    Hs = H / np.outer(s, s)
+    if k == 3:  # the eigenvalue-free bound of ``_solve3``: l1 / l3 >= 4 det / tr^3
+        tr = float(np.trace(Hs))
+        if tr > 0.0 and 4.0 * float(np.linalg.det(Hs)) >= threshold * tr**3:
+            return False
+    lam = np.linalg.eigvalsh(Hs)
+    return not lam[-1] > 0.0 or bool(lam[0] < threshold * lam[-1])
 
 
 def _solve3(H: np.ndarray, g: np.ndarray, threshold: float, L: float) -> tuple[float, float, float] | None:
@@ -290,7 +314,8 @@ def solve_increment(H: np.ndarray, g: np.ndarray, prior: StepPrior | None,
         thr, L = 1e-10, np.ones(1 if k == 3 else 3)
     else:
         thr, L = truncation.threshold, np.maximum(truncation.rotation_scale, 1e-9)
-    if k == 3:
+    always = truncation is not None and truncation.always_geometry
+    if k == 3 and not always:
         xi3 = _solve3(H, g, thr, float(L[0]))
         if xi3 is not None:
             return lie.exp_se2(xi3)
@@ -307,7 +332,7 @@ def solve_increment(H: np.ndarray, g: np.ndarray, prior: StepPrior | None,
         return None
     gs = g / s
     weak = lam <= thr * top
-    if weak.any() and truncation is not None and truncation.geometry is not None:
+    if (weak.any() or always) and truncation is not None and truncation.geometry is not None:
         # weak by the weights: decide on the geometry (plus the prior's own terms)
         Hg = truncation.geometry() + (H - H_data)
         lam_g, V = np.linalg.eigh(Hg / np.outer(s, s))

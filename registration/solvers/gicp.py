@@ -20,6 +20,7 @@ class GICP:
     name = "gicp"
     needs_normals = False
     needs_covariances = True
+    scene_from_normals = False
 
     def translation_metric(self, pairs: Pairs) -> np.ndarray | None:
         return pairs.info
@@ -39,6 +40,9 @@ class GICP:
         H = wMJ.T @ J.reshape(k_pts * d, k)
         g = wMJ.T @ e.reshape(-1)
         return 0.5 * (H + H.T), g
+
+    def geometry_hessian(self, pairs: Pairs, w: np.ndarray) -> np.ndarray | None:
+        return None  # the metric's own Hessian says what the scene constrains
 
     def step(self, pairs: Pairs, w: np.ndarray, prior, r: np.ndarray | None = None,
              degeneracy_threshold: float | None = None) -> np.ndarray | None:

@@ -36,6 +36,7 @@ class PointToNormal:
     name = "point_to_normal"
     needs_normals = True
     needs_covariances = False
+    scene_from_normals = False
 
     def translation_metric(self, pairs: Pairs) -> np.ndarray | None:
         n = pairs.tgt_normals
@@ -62,6 +63,9 @@ class PointToNormal:
         Ar[:, k] = r
         G = (Ar.T * w) @ Ar
         return G[:k, :k], G[:k, k]
+
+    def geometry_hessian(self, pairs: Pairs, w: np.ndarray) -> np.ndarray | None:
+        return None  # the metric's own Hessian says what the scene constrains
 
     def step(self, pairs: Pairs, w: np.ndarray, prior, r: np.ndarray | None = None,
              degeneracy_threshold: float | None = None) -> np.ndarray | None:

@@ -12,7 +12,8 @@ from __future__ import annotations
 import numpy as np
 
 from . import VARIANTS, Variant
-from .base import Pairs, Truncation, solve_increment
+from .base import Pairs, Truncation, has_weak_direction, rotation_scales, solve_increment
+from .point_to_normal import normal_jacobian
 
 
 def procrustes(src: np.ndarray, tgt: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -56,7 +57,9 @@ class PointToPoint:
     """Euclidean point-to-point metric; closed-form step, Gauss-Newton when a prior is present."""
 
     name = "point_to_point"
-    needs_normals = False
+    # not for the metric: for the degeneracy test (``geometry_hessian``)
+    needs_normals = True
+    scene_from_normals = True
     needs_covariances = False
 
     def translation_metric(self, pairs: Pairs) -> np.ndarray | None:
@@ -90,11 +93,28 @@ class PointToPoint:
         g = np.concatenate([w @ e, w @ np.cross(s, e)])
         return H, g
 
+    def geometry_hessian(self, pairs: Pairs, w: np.ndarray) -> np.ndarray | None:
+        """The point-to-plane Hessian of the pairs with every weighted pair counted once.
+
+        The point-to-point Hessian is never degenerate in translation (its translation block is
+        ``sum(w) I``): nearest neighbours on a sampled wall pin the pose along the wall to the
+        sampling pattern, so a corridor's degeneracy is invisible to this metric. The target's
+        normals show it (Gelfand et al., 3DIM 2003). None without normals.
+        """
+        if pairs.tgt_normals is None:
+            return None
+        A = normal_jacobian(pairs)[w > 0.0]
+        return A.T @ A
+
     def step(self, pairs: Pairs, w: np.ndarray, prior, r: np.ndarray | None = None,
              degeneracy_threshold: float | None = None) -> np.ndarray | None:
-        # The point-to-point Hessian is never degenerate in translation (its translation block is
-        # sum(w) I): a corridor's degeneracy is invisible to this metric, so there is nothing to
-        # truncate and the closed form is the exact minimiser.
+        if degeneracy_threshold is not None:
+            Hg = self.geometry_hessian(pairs, w)
+            L = rotation_scales(pairs.src)
+            if Hg is not None and has_weak_direction(Hg, degeneracy_threshold, L):
+                # a weak scene: the Gauss-Newton step of the same cost, restricted to what it constrains
+                H, g = self.linearize(pairs, w)
+                return solve_increment(H, g, prior, Truncation(degeneracy_threshold, L, lambda: Hg, True))
         if prior is None:
             return procrustes(pairs.src, pairs.tgt, w)
         # the closed form has no room for a prior: take the Gauss-Newton step of the same cost

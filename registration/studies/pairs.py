@@ -31,6 +31,7 @@ import numpy as np
 from ..config import resolve_config
 from ..evaluation import pose_error
 from ..icp.loop import ICP
+from ..quality.verify import SIGNALS
 from ..types import RegistrationError
 from .baselines import orthonormalize, run_baseline
 from .datasets import load_pair, pair_ids
@@ -53,7 +54,7 @@ __all__ = [
     "run_pairs",
 ]
 
-BOOL_COLUMNS = ("converged", "quality_passed", "own_quality_passed", "success")
+BOOL_COLUMNS = ("converged", "quality_passed", "own_quality_passed", "success", "gates_passed")
 
 
 # ----------------------------------------------------------------------------- methods
@@ -235,6 +236,9 @@ def base_row(spec: dict) -> dict:
         "quality_reasons": "", "condition_number": float("nan"), "n_degenerate": -1, "fitness": float("nan"),
         "inlier_rmse": float("nan"), "own_quality_passed": None, "own_condition_number": float("nan"),
         "own_n_degenerate": -1, "n_source": -1, "n_target": -1, "T_est": "", "extras": "{}",
+        "gates_passed": None, "resolution": float("nan"), "o3d_fitness": float("nan"),
+        "o3d_inlier_rmse": float("nan"),
+        **{f"check_{name}": float("nan") for name in SIGNALS.names()},
     }
 
 
@@ -275,14 +279,46 @@ def _diagnose(spec: dict, pair, T_est: np.ndarray, row: dict) -> None:
         cfg = _diag_config(spec["dataset"], pair.dim, int(spec.get("threads", 1)))
         diag = diagnose_at(pair.source, pair.target, T_est, cfg)
         row["diag_time_s"] = time.perf_counter() - t0
+        n_failed_checks = sum(c.passed is False for c in diag.verification)
         row.update(
             quality_passed=bool(diag.quality.passed), quality_reasons="; ".join(diag.quality.reasons),
             condition_number=_finite_or_inf(diag.condition_number),
             n_degenerate=int(diag.degenerate_directions.shape[0]), fitness=float(diag.fitness),
             inlier_rmse=_finite_or_inf(diag.inlier_rmse),
+            # the gates alone (today's verdict before verification): no reason besides the failed checks
+            gates_passed=len(diag.quality.reasons) == n_failed_checks, resolution=float(diag.resolution),
+            **{f"check_{c.name}": float(c.value) for c in diag.verification},
         )
     except Exception as exc:
         row["quality_reasons"] = f"diagnostics failed: {type(exc).__name__}: {exc}".splitlines()[0]
+        return
+    try:  # the peers' verdict figures: Open3D's evaluate_registration at the diagnostics' gate
+        row["o3d_fitness"], row["o3d_inlier_rmse"] = open3d_evaluation(pair.source, pair.target, T_est, cfg)
+    except Exception as exc:  # Open3D missing or failing: the columns stay empty
+        row["quality_reasons"] += f" (open3d evaluation failed: {type(exc).__name__})"
+
+
+def open3d_evaluation(source, target, T: np.ndarray, cfg) -> tuple[float, float]:
+    """Open3D's ``evaluate_registration`` fitness and inlier RMSE of ``T`` at the diagnostics' gate.
+
+    2D scans are lifted to z = 0 (and the pose to SE(3)), as for the peer baselines.
+    """
+    import open3d as o3d
+
+    def pcd(points: np.ndarray):
+        p = np.array(points, dtype=float)  # a writeable copy: Open3D refuses read-only arrays
+        if p.shape[1] == 2:
+            p = np.column_stack([p, np.zeros(len(p))])
+        return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
+
+    T = np.asarray(T, float)
+    if T.shape == (3, 3):
+        T4 = np.eye(4)
+        T4[:2, :2], T4[:2, 3] = T[:2, :2], T[:2, 2]
+        T = T4
+    gate = cfg.max_correspondence_distance or 1.0
+    ev = o3d.pipelines.registration.evaluate_registration(pcd(source.points), pcd(target.points), float(gate), T)
+    return float(ev.fitness), float(ev.inlier_rmse)
 
 
 def execute_run(spec: dict) -> dict:

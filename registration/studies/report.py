@@ -337,6 +337,12 @@ def write_report(df, study, out: str | Path) -> Path:
             msg = str(g["error"].iloc[0]).replace("|", "/")[:160]
             lines.append(f"| {m} | {ds} | {len(g)} | {msg} |")
         lines.append("")
+    if "check_tight_fitness" in df and df["check_tight_fitness"].notna().any():
+        from .verdicts import verdict_markdown, write_roc_plot
+
+        lines += verdict_markdown(df)
+        if write_roc_plot(df, out / "plots" / "verification_roc.png", _plt(), _save):
+            plots.append("verification_roc.png")
     lines += ["## Plots", ""] + [f"![{p}](plots/{p})" for p in plots] + [""]
     write_atomic(out / "summary.md", "\n".join(lines))
     return out / "summary.md"

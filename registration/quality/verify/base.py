@@ -1,0 +1,146 @@
+"""The verification contract: what a signal reads (``VerifyContext``), what it is (``Signal``), how the
+verdict combines the gates and the signals (``combine``)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ...registry import Registry
+from ...types import Check, Cloud, QualityVerdict
+
+if TYPE_CHECKING:
+    from ...backends.base import LevelOutcome
+    from ...config.schema import ICPConfig
+
+__all__ = ["SIGNALS", "Signal", "VerifyContext", "combine", "run_signals"]
+
+
+@dataclass(frozen=True, eq=False)
+class VerifyContext:
+    """Everything a signal may read about one pose. Shared intermediate results are cached.
+
+    Attributes
+    ----------
+    source, target : Cloud
+        The finest level's clouds, in their centred frames (``preprocess.CentredFrame``).
+    T : (d+1, d+1) array
+        The centred pose ``T_target_source`` to verify.
+    cfg : ICPConfig
+        The registration's configuration (``cfg.verify``: the signals' settings).
+    resolution : float
+        The scene's length scale (m): ``Diagnostics.resolution``.
+    gate : float
+        The distance gate (m) of the finest level (``inf`` without one).
+    sensor_origin : (d,) array or None
+        The target sensor's origin in the centred target frame; None when unknown.
+    nn_distance : callable
+        ``() -> (N,)`` Euclidean distance of every aligned source point to its nearest target
+        point (``inf`` where none is within the gate); computed once, on first use.
+    score : callable
+        ``(T_centred) -> float``: the tight fitness (share of source points within one
+        resolution of the target) at any centred pose; compares restarts with the result.
+    T_original : (d+1, d+1) array
+        The pose between the original frames (for ``swap``).
+    rerun : callable or None
+        Thorough signals: ``(T_init_centred) -> LevelOutcome``, the same registration from
+        another guess on the same prepared pair; None where it cannot run.
+    swap : callable or None
+        Thorough: ``() -> (T_source_target, converged)`` between the original frames, target
+        registered onto source from the inverse of the pose; None where it cannot run.
+    adopt : bool
+        Whether a better alignment a restart finds becomes the result (a registration) or fails
+        the pose (``registration.diagnose`` of a given pose).
+    """
+
+    source: Cloud
+    target: Cloud
+    T: np.ndarray
+    cfg: ICPConfig
+    resolution: float
+    gate: float
+    sensor_origin: np.ndarray | None
+    nn_distance: Callable[[], np.ndarray]
+    score: Callable[[np.ndarray], float]
+    T_original: np.ndarray
+    rerun: Callable[[np.ndarray], LevelOutcome] | None = None
+    swap: Callable[[], tuple[np.ndarray, bool]] | None = None
+    adopt: bool = False
+    _cache: dict = field(default_factory=dict)
+
+    def better(self) -> LevelOutcome | None:
+        """A better alignment a thorough signal found (the registration then takes it), or None."""
+        return self._cache.get("better")
+
+    def aligned_source(self) -> np.ndarray:
+        """(N, d) source points at the pose, in the centred target frame."""
+        if "src_t" not in self._cache:
+            d = self.source.dim
+            self._cache["src_t"] = self.source.points @ self.T[:d, :d].T + self.T[:d, d]
+        return self._cache["src_t"]
+
+
+@dataclass(frozen=True)
+class Signal:
+    """A registered verification signal.
+
+    Attributes
+    ----------
+    name, description : str
+        As listed by ``registration variants``.
+    order : int
+        Listing and evaluation order.
+    thorough : bool
+        Only in ``verify.mode = "thorough"`` (it runs more registrations).
+    measure : callable
+        ``(VerifyContext) -> Check``.
+    higher_passes : bool
+        Whether larger values are the accepted side (for the studies' ROC curves).
+    """
+
+    name: str
+    description: str
+    order: int
+    thorough: bool
+    measure: Callable[[VerifyContext], Check]
+    higher_passes: bool = True
+
+
+SIGNALS: Registry[Signal] = Registry("verification signal", discover="registration.quality.verify.signals")
+
+
+def skipped(name: str, why: str) -> Check:
+    """A signal that could not run, and why."""
+    return Check(name, float("nan"), float("nan"), None, f"{name} skipped: {why}")
+
+
+def run_signals(ctx: VerifyContext, mode: str) -> tuple[Check, ...]:
+    """Measure the signals of ``mode`` (``off``, ``cheap``, ``thorough``) at the context's pose.
+
+    A signal that raises, or returns a non-finite value without saying it was skipped, is a
+    failed check (never a pass).
+    """
+    if mode == "off":
+        return ()
+    out = []
+    for sig in SIGNALS.entries():
+        if sig.thorough and mode != "thorough":
+            continue
+        try:
+            c = sig.measure(ctx)
+        except Exception as exc:  # a signal that cannot be computed must not turn into a pass
+            c = Check(sig.name, float("nan"), float("nan"), False,
+                      f"{sig.name} could not be computed: {type(exc).__name__}: {exc}".splitlines()[0])
+        if c.passed and not np.isfinite(c.value):
+            c = Check(c.name, c.value, c.limit, False, f"{c.name}: the measured value is not finite")
+        out.append(c)
+    return tuple(out)
+
+
+def combine(gates: QualityVerdict, checks: tuple[Check, ...]) -> QualityVerdict:
+    """The verdict: the gates' reasons, then one reason per failed signal (skipped ones do not fail)."""
+    reasons = list(gates.reasons) + [c.detail for c in checks if c.passed is False]
+    return QualityVerdict(passed=not reasons, reasons=tuple(reasons))

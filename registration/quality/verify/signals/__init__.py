@@ -1,0 +1,1 @@
+"""One module per verification signal; each registers itself in ``quality.verify.SIGNALS``."""

@@ -1,0 +1,128 @@
+"""Free-space consistency: aligned source points must not lie where the target's beams passed through.
+
+The target's returns, seen from its sensor origin, bound the space the sensor saw empty: along the
+beam of a return at range ``r``, everything nearer than ``r`` is free. A right alignment of two
+real scans puts (static) source points on or behind the target's surfaces; a wrong local minimum
+puts many of them in front of a target return, through a wall. (Testing both ways, target points in
+the aligned source's free space too, was measured on the verification study and gained nothing.)
+The target is binned into a polar
+(2D) or spherical (3D) image of its nearest return per cell; a source point is tested where its
+cell has a return, against the nearest return of that cell and its neighbours (the minimum over a
+3-cell / 3x3-cell window: a grazing surface or a cell boundary never makes a violation), with a
+margin of ``verify.free_space_margin`` resolutions.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ....types import Check
+from ..base import SIGNALS, Signal, VerifyContext, skipped
+
+NAME = "free_space"
+
+
+def _angular_step(scan, rng: np.ndarray, resolution: float) -> float:
+    """The image's cell size (rad): the scan's beam spacing when known, else one resolution at the median range."""
+    if scan.dim == 2 and scan.angle_increment:
+        step = abs(float(scan.angle_increment))
+    else:
+        step = resolution / max(float(np.median(rng)), 1e-9)
+    return min(max(step, math.radians(0.1)), math.radians(3.0))
+
+
+def _polar(points: np.ndarray, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    v = points - origin
+    rng = np.sqrt(np.einsum("ij,ij->i", v, v))
+    az = np.arctan2(v[:, 1], v[:, 0])
+    el = None if points.shape[1] == 2 else np.arcsin(np.clip(v[:, 2] / np.maximum(rng, 1e-12), -1.0, 1.0))
+    return rng, az, el
+
+
+def _cells(az: np.ndarray, el: np.ndarray | None, step: float, n_az: int, n_el: int) -> np.ndarray:
+    ia = np.floor((az + math.pi) / step).astype(np.int64) % n_az
+    if el is None:
+        return ia
+    ie = np.clip(np.floor((el + math.pi / 2) / step).astype(np.int64), 0, n_el - 1)
+    return ie * n_az + ia
+
+
+def _window_min(zbuf: np.ndarray, n_az: int, n_el: int) -> np.ndarray:
+    """Nearest return over each cell and its neighbours (azimuth wraps around; elevation does not)."""
+    if n_el == 1:
+        return np.minimum(zbuf, np.minimum(np.roll(zbuf, 1), np.roll(zbuf, -1)))
+    z = zbuf.reshape(n_el, n_az)
+    z = np.minimum(z, np.minimum(np.roll(z, 1, axis=1), np.roll(z, -1, axis=1)))
+    pad = np.full((1, n_az), np.inf)
+    z = np.minimum(z, np.minimum(np.vstack([pad, z[:-1]]), np.vstack([z[1:], pad])))
+    return z.reshape(-1)
+
+
+def in_free_space(scan, scan_points: np.ndarray, origin: np.ndarray, query: np.ndarray, resolution: float,
+                  margin: float) -> tuple[int, int] | str:
+    """How many ``query`` points (the aligned source) lie in the free space the scan (the target) observed.
+
+    Parameters
+    ----------
+    scan : Cloud
+        The scan (its beam spacing, when it has one, sets the image's cells).
+    scan_points, query : (M, d), (N, d) arrays
+        The scan's points and the points tested, in one frame.
+    origin : (d,) array
+        The scan's sensor origin in that frame.
+    resolution, margin : float
+        The scene's resolution (m) and the margin (m) in front of a return.
+
+    Returns
+    -------
+    (n_in_free_space, n_tested) or str
+        The counts, or why the test cannot run.
+    """
+    tr, taz, tel = _polar(scan_points, origin)
+    keep = tr > 1e-9
+    tr, taz = tr[keep], taz[keep]
+    tel = None if tel is None else tel[keep]
+    if tr.size < 10:
+        return f"the target has {tr.size} points away from its sensor origin"
+    step = _angular_step(scan, tr, resolution)
+    n_az = max(int(math.ceil(2 * math.pi / step)), 3)
+    n_el = 1 if tel is None else max(int(math.ceil(math.pi / step)), 3)
+    zbuf = np.full(n_az * n_el, np.inf)
+    np.minimum.at(zbuf, _cells(taz, tel, step, n_az, n_el), tr)
+    near = _window_min(zbuf, n_az, n_el)
+    sr, saz, sel_ = _polar(query, origin)
+    cell = _cells(saz, sel_, step, n_az, n_el)
+    seen = np.isfinite(zbuf[cell])  # the point's own cell has a return
+    n_seen = int(seen.sum())
+    if n_seen < max(10, int(0.05 * len(sr))):
+        return f"only {n_seen} aligned source points fall where the target has returns"
+    return int((seen & (sr < near[cell] - margin)).sum()), n_seen
+
+
+def measure(ctx: VerifyContext) -> Check:
+    opts = ctx.cfg.verify
+    if ctx.sensor_origin is None:
+        return skipped(NAME, "the target's sensor origin is unknown (verify.sensor_origin: none)")
+    margin = opts.free_space_margin * ctx.resolution
+    out = in_free_space(ctx.target, ctx.target.points, ctx.sensor_origin, ctx.aligned_source(), ctx.resolution,
+                        margin)
+    if isinstance(out, str):
+        return skipped(NAME, out)
+    share = out[0] / out[1]
+    ok = share <= opts.max_free_space
+    detail = "" if ok else (f"{100 * share:.0f} % of the aligned source points lie in the target's free space "
+                            f"(in front of its returns; at most {100 * opts.max_free_space:.0f} % accepted): "
+                            "the alignment puts points through walls")
+    return Check(NAME, share, opts.max_free_space, ok, detail)
+
+
+SIGNALS.register(Signal(
+    name=NAME,
+    description="share of aligned source points in the target's observed free space (needs its sensor origin)",
+    order=1,
+    thorough=False,
+    measure=measure,
+    higher_passes=False,
+))

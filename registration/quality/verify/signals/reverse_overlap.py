@@ -1,0 +1,37 @@
+"""Reverse overlap: the share of target points that have an aligned source point within the gate.
+
+The gates' fitness asks how much of the source the target explains; this asks the converse. A
+wrong alignment that slides one scan onto a part of the other leaves most of the target
+unexplained, while a right one explains the overlap from both sides.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ....types import Check
+from ..base import SIGNALS, Signal, VerifyContext
+
+NAME = "reverse_overlap"
+
+
+def measure(ctx: VerifyContext) -> Check:
+    opts = ctx.cfg.verify
+    tree = cKDTree(ctx.aligned_source())
+    gate = ctx.gate if np.isfinite(ctx.gate) else 3.0 * ctx.resolution
+    dist, _ = tree.query(ctx.target.points, distance_upper_bound=gate)
+    share = float(np.mean(np.isfinite(dist)))
+    ok = share >= opts.min_reverse_overlap
+    detail = "" if ok else (f"only {100 * share:.0f} % of the target points have an aligned source point within "
+                            f"{gate:.3g} m (at least {100 * opts.min_reverse_overlap:.0f} % accepted)")
+    return Check(NAME, share, opts.min_reverse_overlap, ok, detail)
+
+
+SIGNALS.register(Signal(
+    name=NAME,
+    description="share of target points with an aligned source point within the distance gate",
+    order=3,
+    thorough=False,
+    measure=measure,
+))
