@@ -239,3 +239,14 @@ def test_rerun_plot_and_plot_command(tmp_path, data_dir):
     assert struct.unpack(">II", png2.read_bytes()[16:24]) == (800, 600)
     (tmp_path / "junk.json").write_text("{not json")
     assert_clean_error(run("plot", tmp_path / "junk.json", "-o", png2), 2, "junk.json")
+
+
+def test_intel_turn_in_place_exits_4_naming_free_space():
+    """Issue 11's example on the command line: converged ~93 deg off; unverified, exit 4, a readable reason."""
+    log = Path(__file__).resolve().parent / "data" / "intel" / "intel_4970_5000.clf"
+    p = run("align", f"{log}#1", f"{log}#0")
+    assert p.returncode == 4, (p.stdout, p.stderr)
+    assert "free space" in p.stdout and "through walls" in p.stdout
+    assert "verification: free_space" in p.stdout
+    off = run("align", f"{log}#1", f"{log}#0", "--verify", "off")
+    assert off.returncode == 0 and "verification:" not in off.stdout  # the gates alone passed it before

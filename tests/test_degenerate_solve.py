@@ -128,3 +128,26 @@ def test_well_conditioned_systems_are_solved_exactly():
         g = rng.normal(size=k)
         xi = lie.log(solve_increment(H, g, None, Truncation(1e-2, np.ones(1 if k == 3 else 3))))
         np.testing.assert_allclose(xi, -np.linalg.solve(H, g), rtol=1e-9, atol=1e-12)
+
+
+def test_exact_corridor_takes_no_huge_first_step():
+    """Noise-free walls: the normals are exactly (0, +-1) and H is singular to rounding along x. The
+    unguarded 3x3 solve took a first step of 5e11 m there (then "too few correspondences", an
+    all-infinite covariance); the remapped solve takes none along x and converges."""
+    rng = np.random.default_rng(0)
+
+    def walls(n):
+        return np.column_stack([rng.uniform(-20, 20, n), np.where(rng.random(n) < 0.5, -1.5, 1.5)])
+
+    tgt, src_w = walls(800), walls(800)
+    T = lie.exp_se2([0.4, 0.1, np.radians(1.0)])
+    Ti = lie.inverse(T)
+    src = src_w @ Ti[:2, :2].T + Ti[:2, 2]
+    P = np.eye(3)
+    P[0, 2] = 0.3
+    res = reg.align(src, tgt, variant="point_to_line", init=P @ T)
+    assert res.converged
+    assert res.history[0].step_translation < 1e-3
+    assert abs(lie.log(res.T_target_source @ lie.inverse(P @ T))[0]) < 1e-6
+    assert np.all(np.isfinite(res.covariance))
+    assert res.is_degenerate and not res.quality.passed

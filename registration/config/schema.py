@@ -89,7 +89,7 @@ class VerifyOptions(_Strict):
         3.0, gt=0, description="A point is in free space when it is this many resolutions in front of a return."
     )
     min_tight_fitness: float = Field(
-        0.3, ge=0, le=1,
+        0.35, ge=0, le=1,
         description="Smallest accepted share of source points within one resolution of the target.",
     )
     min_reverse_overlap: float = Field(
