@@ -1,8 +1,8 @@
 """Cost of the verification: registration time with ``verify.mode`` off, cheap and thorough, side by side.
 
 Interleaved runs of the same registrations (ACES 2D pairs from odometry, the LiDAR pair under the
-gicp and point_to_plane presets, a bunny pair under partial_overlap_3d); prints the median time of
-each mode and the median of the per-pair ratio ``(cheap - off) / off`` (issue 11's target: at most
+gicp and point_to_plane presets and at full resolution, a bunny pair under partial_overlap_3d);
+prints the median time of each mode and the median of the per-pair ratio ``(cheap - off) / off`` (issue 11's target: at most
 20 % for the cheap default). Machines are noisy: read the ratios, not the absolute times.
 
     python scripts/bench_verify.py [--repeats 5] [--aces 40]
@@ -34,6 +34,7 @@ def _cases(n_aces: int):
     T = np.loadtxt(resources.data("lidar-pair/T_target_source.txt"))
     yield "lidar pair (gicp)", "gicp", [(src, tgt, T)]
     yield "lidar pair (point_to_plane)", "point_to_plane", [(src, tgt, T)]
+    yield "lidar pair, full resolution (point_to_plane)", None, [(src, tgt, T)]
     b0 = reg.io.load_cloud(resources.data("bunny-scans/bun045.ply.xz"))
     b1 = reg.io.load_cloud(resources.data("bunny-scans/bun000.ply.xz"))
     yield "bunny 045->000 (partial_overlap_3d)", "partial_overlap_3d", [(b0, b1, np.eye(4))]
@@ -51,12 +52,13 @@ def main() -> None:
         times = {m: [] for m in modes}
         ratios, ratios_t = [], []
         for src, tgt, init in pairs:
-            reg.align(src, tgt, init=init, config=preset)  # warm-up (imports, caches)
+            kw = {"config": preset} if preset else {"variant": "point_to_plane"}
+            reg.align(src, tgt, init=init, **kw)  # warm-up (imports, caches)
             per = {m: [] for m in modes}
             for _ in range(args.repeats):
                 for m in modes:  # interleaved: drifts in machine load hit every mode alike
                     t0 = time.perf_counter()
-                    reg.align(src, tgt, init=init, config=preset, verify={"mode": m})
+                    reg.align(src, tgt, init=init, verify={"mode": m}, **kw)
                     per[m].append(time.perf_counter() - t0)
             med = {m: float(np.median(v)) for m, v in per.items()}
             for m in modes:

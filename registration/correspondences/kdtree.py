@@ -58,6 +58,16 @@ class KDTreeMatcher:
         self.sg_tree, self.tree = tree, None
         return self
 
+    def neighbour_spacing(self, query: np.ndarray) -> np.ndarray:
+        """(N,) distance of each query point (a point *of the target*) to its nearest other target point."""
+        n = query.shape[0]
+        threads = self.threads or (-1 if n >= _PARALLEL_FROM else 1)
+        if self.sg_tree is not None:
+            _, d2 = self.sg_tree.batch_knn_search(query, 2, threads if threads > 0 else 2)
+            return np.sqrt(d2[:, 1])
+        dist, _ = self.tree.query(query, k=2, workers=threads)
+        return dist[:, 1]
+
     def match(self, query: np.ndarray, max_distance: float | None) -> tuple[np.ndarray, np.ndarray]:
         """Nearest target point of each query point.
 

@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .. import lie
 from ..correspondences import make_matcher
@@ -30,6 +29,7 @@ from .covariance import covariance_from_hessian
 from .degeneracy import Degeneracy, analyse_degeneracy
 from .gates import evaluate_gates
 from .verify import VerifyContext, combine, run_signals
+from .verify.base import sample_indices
 
 if TYPE_CHECKING:
     from ..backends.base import GaussNewtonSystem, LevelOutcome
@@ -108,12 +108,16 @@ def diagnose_level(
         A better alignment the restarts found (the caller takes it and diagnoses it), or None.
     """
     T_final = frame.original(T)
+    # one kd-tree of the target for the verification and, when the backend has none, the association
+    matcher = None if evidence is None else evidence.matcher
+    if not isinstance(matcher, KDTreeMatcher):
+        matcher = KDTreeMatcher(target.points, cfg.threads)
     # a library's own system is the metric's Hessian: where the scene's constraint is read from
     # another one (point-to-point: ``Solver.geometry_hessian``), the pairs are searched instead
     if evidence is not None and evidence.system is not None and not solver.scene_from_normals:
         m = _from_system(evidence.system, source, T, cfg)
     else:
-        m = _from_pairs(source, target, level, T, cfg, solver, frame, evidence)
+        m = _from_pairs(source, target, level, T, cfg, solver, frame, evidence, matcher)
     deg = m.degeneracy
     fitness = m.n_inliers / max(len(source), 1)
     gates = evaluate_gates(
@@ -126,8 +130,8 @@ def diagnose_level(
         T_init=T_final if T_init is None else T_init,
         T_final=T_final,
     )
-    resolution = scene_resolution(target, level)
-    ctx = _verify_context(source, target, level, T, cfg, frame, evidence, resolution, T_final, reruns)
+    resolution = scene_resolution(target, level, matcher)
+    ctx = _verify_context(source, target, level, T, cfg, frame, matcher, resolution, T_final, reruns)
     checks = run_signals(ctx, cfg.verify.mode)
     verdict = combine(gates, checks)
     fields = dict(
@@ -153,45 +157,41 @@ def diagnose_level(
     return fields, m.fixed_point, ctx.better()
 
 
-def scene_resolution(target: Cloud, level: Level) -> float:
+def scene_resolution(target: Cloud, level: Level, matcher: KDTreeMatcher) -> float:
     """The scene's length scale (m): the level's voxel size, else the target's median point spacing.
 
-    The spacing is the median nearest-neighbour distance of up to 2000 target points (a random,
-    fixed subset) to the whole target.
+    The spacing is the median nearest-neighbour distance of up to ``verify.base.SAMPLE`` target
+    points (an even stride through the cloud) to the rest of the target (``matcher`` indexes it).
     """
     if level.voxel_size:
         return float(level.voxel_size)
-    pts = target.points
-    n = len(pts)
+    n = len(target)
     if n < 2:
         return 1.0
-    sub = pts if n <= 2000 else pts[np.random.default_rng(0).choice(n, 2000, replace=False)]
-    dist, _ = cKDTree(pts).query(sub, k=2)
-    spacing = float(np.median(dist[:, 1]))
+    spacing = float(np.median(matcher.neighbour_spacing(target.points[sample_indices(n)])))
     return spacing if spacing > 0.0 else 1.0
 
 
 def _verify_context(source: Cloud, target: Cloud, level: Level, T: np.ndarray, cfg: ICPConfig, frame: CentredFrame,
-                    evidence: LevelOutcome | None, resolution: float, T_final: np.ndarray,
+                    matcher: KDTreeMatcher, resolution: float, T_final: np.ndarray,
                     reruns: Rerun | None) -> VerifyContext:
-    """What the verification signals read at the pose (a kd-tree of the target, shared by all)."""
+    """What the verification signals read at the pose (``matcher``: the kd-tree of the target)."""
     d = source.dim
-    matcher = None if evidence is None else evidence.matcher
-    if not isinstance(matcher, KDTreeMatcher):
-        matcher = KDTreeMatcher(target.points, cfg.threads)
     gate = level.max_correspondence_distance
     gate = float("inf") if gate is None else float(gate)
     cache: dict[str, np.ndarray] = {}
+    sample_idx = sample_indices(len(source))
+    sample = source.points[sample_idx]
 
     def nn_distance() -> np.ndarray:
         if "nn" not in cache:
-            src_t = source.points @ T[:d, :d].T + T[:d, d]
+            src_t = sample @ T[:d, :d].T + T[:d, d]
             dist, idx = matcher.match(src_t, None if not np.isfinite(gate) else gate)
             cache["nn"] = np.where(idx >= 0, dist, np.inf)
         return cache["nn"]
 
     def score(T_c: np.ndarray) -> float:
-        src_t = source.points @ T_c[:d, :d].T + T_c[:d, d]
+        src_t = sample @ T_c[:d, :d].T + T_c[:d, d]
         _, idx = matcher.match(src_t, resolution)
         return float(np.mean(idx >= 0))
 
@@ -210,15 +210,17 @@ def _verify_context(source: Cloud, target: Cloud, level: Level, T: np.ndarray, c
             return swap_fn(T_final)
 
     return VerifyContext(source=source, target=target, T=T, cfg=cfg, resolution=resolution, gate=gate,
-                         sensor_origin=sensor, nn_distance=nn_distance, score=score, T_original=T_final,
+                         sensor_origin=sensor, sample=sample_idx, nn_distance=nn_distance, score=score,
+                         T_original=T_final,
                          rerun=None if reruns is None else reruns.rerun,
                          swap=swap,
                          adopt=reruns is not None and reruns.adopt)
 
 
 def _from_pairs(source: Cloud, target: Cloud, level: Level, T: np.ndarray, cfg: ICPConfig, solver: Solver,
-                frame: CentredFrame, evidence: LevelOutcome | None) -> _Measure:
-    """From the backend's final pairs re-scored at ``T``, or one association (the backend's matcher or a new one)."""
+                frame: CentredFrame, evidence: LevelOutcome | None, kdtree: KDTreeMatcher) -> _Measure:
+    """From the backend's final pairs re-scored at ``T``, or one association (the backend's matcher,
+    ``kdtree`` for kd-tree correspondences, or a new projective one)."""
     d = source.dim
     k = lie.dof(d)
     if evidence is not None and evidence.pairs is not None:
@@ -227,7 +229,8 @@ def _from_pairs(source: Cloud, target: Cloud, level: Level, T: np.ndarray, cfg: 
     else:
         matcher = None if evidence is None else evidence.matcher
         if matcher is None:
-            matcher = make_matcher(cfg.correspondence, target, cfg.projective_window, frame.sensor_origin, cfg)
+            matcher = kdtree if cfg.correspondence == "kdtree" else make_matcher(
+                cfg.correspondence, target, cfg.projective_window, frame.sensor_origin, cfg)
         src_t, sel, tidx = associate(matcher, source, target, T, level.max_correspondence_distance, cfg)
     if sel.size < 1:
         H = np.zeros((k, k))

@@ -16,7 +16,7 @@ if TYPE_CHECKING:
     from ...backends.base import LevelOutcome
     from ...config.schema import ICPConfig
 
-__all__ = ["SIGNALS", "Signal", "VerifyContext", "combine", "run_signals"]
+__all__ = ["SAMPLE", "SIGNALS", "Signal", "VerifyContext", "combine", "run_signals", "sample_indices"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -37,9 +37,12 @@ class VerifyContext:
         The distance gate (m) of the finest level (``inf`` without one).
     sensor_origin : (d,) array or None
         The target sensor's origin in the centred target frame; None when unknown.
+    sample : (n,) int array
+        The source points the statistics are taken over (``sample_indices``:
+        all of them up to 4000, an even stride beyond).
     nn_distance : callable
-        ``() -> (N,)`` Euclidean distance of every aligned source point to its nearest target
-        point (``inf`` where none is within the gate); computed once, on first use.
+        ``() -> (n,)`` Euclidean distance of every sampled aligned source point to its nearest
+        target point (``inf`` where none is within the gate); computed once, on first use.
     score : callable
         ``(T_centred) -> float``: the tight fitness (share of source points within one
         resolution of the target) at any centred pose; compares restarts with the result.
@@ -63,6 +66,7 @@ class VerifyContext:
     resolution: float
     gate: float
     sensor_origin: np.ndarray | None
+    sample: np.ndarray
     nn_distance: Callable[[], np.ndarray]
     score: Callable[[np.ndarray], float]
     T_original: np.ndarray
@@ -81,6 +85,10 @@ class VerifyContext:
             d = self.source.dim
             self._cache["src_t"] = self.source.points @ self.T[:d, :d].T + self.T[:d, d]
         return self._cache["src_t"]
+
+    def aligned_sample(self) -> np.ndarray:
+        """(n, d) the sampled source points (``sample``) at the pose."""
+        return self.aligned_source()[self.sample]
 
 
 @dataclass(frozen=True)
@@ -110,6 +118,18 @@ class Signal:
 
 
 SIGNALS: Registry[Signal] = Registry("verification signal", discover="registration.quality.verify.signals")
+
+
+#: the verification's statistics (shares, medians) are taken over at most this many points
+SAMPLE = 4000
+
+
+def sample_indices(n: int) -> np.ndarray:
+    """At most ``SAMPLE`` indices out of ``n``, an even stride (deterministic; a share over 4000
+    points is within about 1 % of the share over all of them)."""
+    if n <= SAMPLE:
+        return np.arange(n)
+    return np.linspace(0, n - 1, SAMPLE).astype(np.int64)
 
 
 def skipped(name: str, why: str) -> Check:

@@ -41,23 +41,27 @@ def _polar(points: np.ndarray, origin: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return rng, az, el
 
 
-def _cells(az: np.ndarray, el: np.ndarray | None, step: float, n_az: int, n_el: int) -> np.ndarray:
+def _cells(az: np.ndarray, el: np.ndarray | None, step: float, n_az: int,
+           el0: float) -> tuple[np.ndarray, np.ndarray]:
+    """Azimuth column and elevation row of each direction (row 0 in 2D; rows count up from ``el0``)."""
     ia = np.floor((az + math.pi) / step).astype(np.int64) % n_az
-    if el is None:
-        return ia
-    ie = np.clip(np.floor((el + math.pi / 2) / step).astype(np.int64), 0, n_el - 1)
-    return ie * n_az + ia
+    ie = np.zeros_like(ia) if el is None else np.floor((el - el0) / step).astype(np.int64)
+    return ia, ie
 
 
-def _window_min(zbuf: np.ndarray, n_az: int, n_el: int) -> np.ndarray:
-    """Nearest return over each cell and its neighbours (azimuth wraps around; elevation does not)."""
-    if n_el == 1:
-        return np.minimum(zbuf, np.minimum(np.roll(zbuf, 1), np.roll(zbuf, -1)))
-    z = zbuf.reshape(n_el, n_az)
-    z = np.minimum(z, np.minimum(np.roll(z, 1, axis=1), np.roll(z, -1, axis=1)))
-    pad = np.full((1, n_az), np.inf)
-    z = np.minimum(z, np.minimum(np.vstack([pad, z[:-1]]), np.vstack([z[1:], pad])))
-    return z.reshape(-1)
+def _nearest_around(zbuf: np.ndarray, ia: np.ndarray, ie: np.ndarray, n_az: int, n_el: int) -> np.ndarray:
+    """Nearest return over each query's cell and its neighbours (azimuth wraps; elevation does not).
+
+    Gathered per query (9 lookups each in 3D, 3 in 2D) rather than filtered over the whole image.
+    """
+    best = np.full(ia.shape, np.inf)
+    for dz in ((0,) if n_el == 1 else (-1, 0, 1)):
+        row = ie + dz
+        ok = (row >= 0) & (row < n_el)
+        base = np.clip(row, 0, n_el - 1) * n_az
+        for da in (-1, 0, 1):
+            best = np.minimum(best, np.where(ok, zbuf[base + (ia + da) % n_az], np.inf))
+    return best
 
 
 def in_free_space(scan, scan_points: np.ndarray, origin: np.ndarray, query: np.ndarray, resolution: float,
@@ -88,17 +92,22 @@ def in_free_space(scan, scan_points: np.ndarray, origin: np.ndarray, query: np.n
         return f"the target has {tr.size} points away from its sensor origin"
     step = _angular_step(scan, tr, resolution)
     n_az = max(int(math.ceil(2 * math.pi / step)), 3)
-    n_el = 1 if tel is None else max(int(math.ceil(math.pi / step)), 3)
+    # rows only over the elevations the scan covers (a spinning LiDAR sees ~30 deg of them)
+    el0 = 0.0 if tel is None else float(tel.min())
+    n_el = 1 if tel is None else int(math.floor((float(tel.max()) - el0) / step)) + 1
     zbuf = np.full(n_az * n_el, np.inf)
-    np.minimum.at(zbuf, _cells(taz, tel, step, n_az, n_el), tr)
-    near = _window_min(zbuf, n_az, n_el)
+    ia, ie = _cells(taz, tel, step, n_az, el0)
+    np.minimum.at(zbuf, ie * n_az + ia, tr)
     sr, saz, sel_ = _polar(query, origin)
-    cell = _cells(saz, sel_, step, n_az, n_el)
-    seen = np.isfinite(zbuf[cell])  # the point's own cell has a return
+    qa, qe = _cells(saz, sel_, step, n_az, el0)
+    inside = (qe >= 0) & (qe < n_el)
+    own = np.where(inside, zbuf[np.clip(qe, 0, n_el - 1) * n_az + qa], np.inf)
+    seen = np.isfinite(own)  # the point's own cell has a return
     n_seen = int(seen.sum())
     if n_seen < max(10, int(0.05 * len(sr))):
         return f"only {n_seen} aligned source points fall where the target has returns"
-    return int((seen & (sr < near[cell] - margin)).sum()), n_seen
+    near = _nearest_around(zbuf, qa[seen], qe[seen], n_az, n_el)
+    return int((sr[seen] < near - margin).sum()), n_seen
 
 
 def measure(ctx: VerifyContext) -> Check:
@@ -106,7 +115,7 @@ def measure(ctx: VerifyContext) -> Check:
     if ctx.sensor_origin is None:
         return skipped(NAME, "the target's sensor origin is unknown (verify.sensor_origin: none)")
     margin = opts.free_space_margin * ctx.resolution
-    out = in_free_space(ctx.target, ctx.target.points, ctx.sensor_origin, ctx.aligned_source(), ctx.resolution,
+    out = in_free_space(ctx.target, ctx.target.points, ctx.sensor_origin, ctx.aligned_sample(), ctx.resolution,
                         margin)
     if isinstance(out, str):
         return skipped(NAME, out)

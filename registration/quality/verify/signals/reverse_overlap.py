@@ -8,20 +8,21 @@ unexplained, while a right one explains the overlap from both sides.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
+from ....correspondences.kdtree import KDTreeMatcher
 from ....types import Check
-from ..base import SIGNALS, Signal, VerifyContext
+from ..base import SIGNALS, Signal, VerifyContext, sample_indices
 
 NAME = "reverse_overlap"
 
 
 def measure(ctx: VerifyContext) -> Check:
     opts = ctx.cfg.verify
-    tree = cKDTree(ctx.aligned_source())
+    tree = KDTreeMatcher(ctx.aligned_source(), ctx.cfg.threads)
     gate = ctx.gate if np.isfinite(ctx.gate) else 3.0 * ctx.resolution
-    dist, _ = tree.query(ctx.target.points, distance_upper_bound=gate)
-    share = float(np.mean(np.isfinite(dist)))
+    # the share over at most SAMPLE target points, as for the source's statistics
+    _, idx = tree.match(ctx.target.points[sample_indices(len(ctx.target))], gate)
+    share = float(np.mean(idx >= 0))
     ok = share >= opts.min_reverse_overlap
     detail = "" if ok else (f"only {100 * share:.0f} % of the target points have an aligned source point within "
                             f"{gate:.3g} m (at least {100 * opts.min_reverse_overlap:.0f} % accepted)")
