@@ -2,8 +2,8 @@
 
 Interleaved runs of the same registrations (ACES 2D pairs from odometry, the LiDAR pair under the
 gicp and point_to_plane presets and at full resolution, a bunny pair under partial_overlap_3d);
-prints the median time of each mode and the median of the per-pair ratio ``(cheap - off) / off`` (issue 11's target: at most
-20 % for the cheap default). Machines are noisy: read the ratios, not the absolute times.
+prints the median time of each mode and the median of the per-pair ratio ``(cheap - off) / off``
+(issue 11's target: at most 20 % for the cheap default). Machines are noisy: read the ratios, not the absolute times.
 
     python scripts/bench_verify.py [--repeats 5] [--aces 40]
 """
