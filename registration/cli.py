@@ -434,7 +434,7 @@ def demo(
     ]
     table = Table()
     for col in ("method", "pairs", "trans mean ± std (m)", "median (m)", "max (m)", "rot mean ± std (°)",
-                "median (°)", "converged", "median ms"):
+                "median (°)", "converged", "verified", "median ms"):
         table.add_column(col, justify="right" if col != "method" else "left")
     odo = None
     for name, kw in runs:
@@ -443,9 +443,10 @@ def demo(
         table.add_row(name, str(s["relations"]), f"{s['trans_mean_m']:.4f} ± {s['trans_std_m']:.4f}",
                       f"{s['trans_median_m']:.4f}", f"{s['trans_max_m']:.3f}",
                       f"{s['rot_mean_deg']:.3f} ± {s['rot_std_deg']:.3f}", f"{s['rot_median_deg']:.3f}",
-                      f"{s['converged']}/{s['relations']}", f"{s['median_ms']:.2f}")
+                      f"{s['converged']}/{s['relations']}", f"{s['quality_passed']}/{s['relations']}",
+                      f"{s['median_ms']:.2f}")
     table.add_row("odometry (the initial guess)", str(odo["relations"]), f"{odo['odom_trans_mean_m']:.4f}", "", "",
-                  f"{odo['odom_rot_mean_deg']:.3f}", "", "", "")
+                  f"{odo['odom_rot_mean_deg']:.3f}", "", "", "", "")
     console.print(table)
 
 
