@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..solvers.base import twist_scales
+
 
 @dataclass(frozen=True)
 class Degeneracy:
@@ -26,7 +28,6 @@ class Degeneracy:
     eigenvectors: np.ndarray
     condition_number: float
     degenerate_directions: np.ndarray
-    rotation_scale: np.ndarray
     #: eigenvalues (ascending) and unit eigenvectors (columns) of the scaled Hessian ``S^-1 H S^-1``
     scaled_eigenvalues: np.ndarray
     scaled_eigenvectors: np.ndarray
@@ -34,6 +35,11 @@ class Degeneracy:
     weak: np.ndarray
     #: (k,) the diagonal of ``S``: 1 for translation, the lever arms ``L_a`` for rotation
     scale: np.ndarray
+
+    @property
+    def rotation_scale(self) -> np.ndarray:
+        """(r,) the lever arms ``L_a`` (m): the rotation part of ``scale``."""
+        return self.scale[2 if self.scale.shape[0] == 3 else 3:]
 
 
 def analyse_degeneracy(H: np.ndarray, rotation_scale: np.ndarray | float, threshold: float) -> Degeneracy:
@@ -50,10 +56,8 @@ def analyse_degeneracy(H: np.ndarray, rotation_scale: np.ndarray | float, thresh
         Relative eigenvalue below which a direction is degenerate.
     """
     k = H.shape[0]
-    d = 2 if k == 3 else 3
     evals, evecs = np.linalg.eigh(H)
-    s = np.ones(k)
-    s[d:] = np.maximum(np.asarray(rotation_scale, dtype=float), 1e-9)
+    s = twist_scales(k, rotation_scale)
     Hs = H / np.outer(s, s)
     sev, svec = np.linalg.eigh(Hs)
     top = float(sev[-1])
@@ -73,7 +77,6 @@ def analyse_degeneracy(H: np.ndarray, rotation_scale: np.ndarray | float, thresh
         eigenvectors=evecs,
         condition_number=cond,
         degenerate_directions=dirs.reshape(-1, k),
-        rotation_scale=s[d:].copy(),
         scaled_eigenvalues=sev,
         scaled_eigenvectors=svec,
         weak=weak,

@@ -108,16 +108,13 @@ def diagnose_level(
         A better alignment the restarts found (the caller takes it and diagnoses it), or None.
     """
     T_final = frame.original(T)
-    # one kd-tree of the target for the verification and, when the backend has none, the association
-    matcher = None if evidence is None else evidence.matcher
-    if not isinstance(matcher, KDTreeMatcher):
-        matcher = KDTreeMatcher(target.points, cfg.threads)
+    tree = _target_tree(target, cfg, evidence)
     # a library's own system is the metric's Hessian: where the scene's constraint is read from
     # another one (point-to-point: ``Solver.geometry_hessian``), the pairs are searched instead
     if evidence is not None and evidence.system is not None and not solver.scene_from_normals:
         m = _from_system(evidence.system, source, T, cfg)
     else:
-        m = _from_pairs(source, target, level, T, cfg, solver, frame, evidence, matcher)
+        m = _from_pairs(source, target, level, T, cfg, solver, frame, evidence, tree)
     deg = m.degeneracy
     fitness = m.n_inliers / max(len(source), 1)
     gates = evaluate_gates(
@@ -130,9 +127,12 @@ def diagnose_level(
         T_init=T_final if T_init is None else T_init,
         T_final=T_final,
     )
-    resolution = scene_resolution(target, level, matcher)
-    ctx = _verify_context(source, target, level, T, cfg, frame, matcher, resolution, T_final, reruns)
-    checks = run_signals(ctx, cfg.verify.mode)
+    resolution = scene_resolution(target, level, tree)
+    sensor = _sensor_origin(cfg, frame, source.dim)
+    ctx = None
+    if cfg.verify.mode != "off":
+        ctx = _verify_context(source, target, level, T, cfg, sensor, tree(), resolution, T_final, reruns)
+    checks = () if ctx is None else run_signals(ctx, cfg.verify.mode)
     verdict = combine(gates, checks)
     fields = dict(
         T_target_source=T_final,
@@ -154,73 +154,71 @@ def diagnose_level(
         resolution=resolution,
         verification=checks,
     )
-    return fields, m.fixed_point, ctx.better()
+    return fields, m.fixed_point, None if ctx is None else ctx.better()
 
 
-def scene_resolution(target: Cloud, level: Level, matcher: KDTreeMatcher) -> float:
+def _target_tree(target: Cloud, cfg: ICPConfig, evidence: LevelOutcome | None) -> Callable[[], KDTreeMatcher]:
+    """``() -> KDTreeMatcher`` of the target, built on first use: the backend's own when it is one.
+
+    One tree serves the verification, the resolution and (kd-tree correspondences, no evidence
+    from the backend) the association; nothing builds it when none of them needs it.
+    """
+    held: list[KDTreeMatcher] = []
+    if evidence is not None and isinstance(evidence.matcher, KDTreeMatcher):
+        held.append(evidence.matcher)
+
+    def tree() -> KDTreeMatcher:
+        if not held:
+            held.append(KDTreeMatcher(target.points, cfg.threads))
+        return held[0]
+
+    return tree
+
+
+def scene_resolution(target: Cloud, level: Level, tree: Callable[[], KDTreeMatcher]) -> float:
     """The scene's length scale (m): the level's voxel size, else the target's median point spacing.
 
     The spacing is the median nearest-neighbour distance of up to ``verify.base.SAMPLE`` target
-    points (an even stride through the cloud) to the rest of the target (``matcher`` indexes it).
+    points (an even stride through the cloud) to the rest of the target (``tree()`` indexes it).
     """
     if level.voxel_size:
         return float(level.voxel_size)
     n = len(target)
     if n < 2:
         return 1.0
-    spacing = float(np.median(matcher.neighbour_spacing(target.points[sample_indices(n)])))
+    spacing = float(np.median(tree().neighbour_spacing(target.points[sample_indices(n)])))
     return spacing if spacing > 0.0 else 1.0
 
 
-def _verify_context(source: Cloud, target: Cloud, level: Level, T: np.ndarray, cfg: ICPConfig, frame: CentredFrame,
-                    matcher: KDTreeMatcher, resolution: float, T_final: np.ndarray,
+def _sensor_origin(cfg: ICPConfig, frame: CentredFrame, d: int) -> np.ndarray | None:
+    """The target sensor's origin in the centred target frame (``verify.sensor_origin``), or None."""
+    origin = cfg.verify.sensor_origin
+    if origin == "none":
+        return None
+    o = np.zeros(d) if origin == "frame" else np.asarray(origin, dtype=float)
+    if o.shape != (d,):
+        raise RegistrationError(f"verify.sensor_origin must have {d} coordinates, got {len(o)}")
+    return o - frame.target_centroid
+
+
+def _verify_context(source: Cloud, target: Cloud, level: Level, T: np.ndarray, cfg: ICPConfig,
+                    sensor: np.ndarray | None, matcher: KDTreeMatcher, resolution: float, T_final: np.ndarray,
                     reruns: Rerun | None) -> VerifyContext:
     """What the verification signals read at the pose (``matcher``: the kd-tree of the target)."""
-    d = source.dim
     gate = level.max_correspondence_distance
-    gate = float("inf") if gate is None else float(gate)
-    cache: dict[str, np.ndarray] = {}
-    sample_idx = sample_indices(len(source))
-    sample = source.points[sample_idx]
-
-    def nn_distance() -> np.ndarray:
-        if "nn" not in cache:
-            src_t = sample @ T[:d, :d].T + T[:d, d]
-            dist, idx = matcher.match(src_t, None if not np.isfinite(gate) else gate)
-            cache["nn"] = np.where(idx >= 0, dist, np.inf)
-        return cache["nn"]
-
-    def score(T_c: np.ndarray) -> float:
-        src_t = sample @ T_c[:d, :d].T + T_c[:d, d]
-        _, idx = matcher.match(src_t, resolution)
-        return float(np.mean(idx >= 0))
-
-    origin = cfg.verify.sensor_origin
-    sensor: np.ndarray | None = None
-    if origin != "none":
-        o = np.zeros(d) if origin == "frame" else np.asarray(origin, dtype=float)
-        if o.shape != (d,):
-            raise RegistrationError(f"verify.sensor_origin must have {d} coordinates, got {len(o)}")
-        sensor = o - frame.target_centroid
-    swap = None
-    if reruns is not None and reruns.swap is not None:
-        swap_fn = reruns.swap
-
-        def swap() -> tuple[np.ndarray, bool]:
-            return swap_fn(T_final)
-
-    return VerifyContext(source=source, target=target, T=T, cfg=cfg, resolution=resolution, gate=gate,
-                         sensor_origin=sensor, sample=sample_idx, nn_distance=nn_distance, score=score,
-                         T_original=T_final,
+    return VerifyContext(source=source, target=target, T=T, cfg=cfg, resolution=resolution,
+                         gate=float("inf") if gate is None else float(gate), sensor_origin=sensor,
+                         matcher=matcher, T_original=T_final,
                          rerun=None if reruns is None else reruns.rerun,
-                         swap=swap,
+                         swap=None if reruns is None else reruns.swap,
                          adopt=reruns is not None and reruns.adopt)
 
 
 def _from_pairs(source: Cloud, target: Cloud, level: Level, T: np.ndarray, cfg: ICPConfig, solver: Solver,
-                frame: CentredFrame, evidence: LevelOutcome | None, kdtree: KDTreeMatcher) -> _Measure:
+                frame: CentredFrame, evidence: LevelOutcome | None,
+                tree: Callable[[], KDTreeMatcher]) -> _Measure:
     """From the backend's final pairs re-scored at ``T``, or one association (the backend's matcher,
-    ``kdtree`` for kd-tree correspondences, or a new projective one)."""
+    ``tree()`` for kd-tree correspondences, or a new projective one)."""
     d = source.dim
     k = lie.dof(d)
     if evidence is not None and evidence.pairs is not None:
@@ -229,7 +227,7 @@ def _from_pairs(source: Cloud, target: Cloud, level: Level, T: np.ndarray, cfg: 
     else:
         matcher = None if evidence is None else evidence.matcher
         if matcher is None:
-            matcher = kdtree if cfg.correspondence == "kdtree" else make_matcher(
+            matcher = tree() if cfg.correspondence == "kdtree" else make_matcher(
                 cfg.correspondence, target, cfg.projective_window, frame.sensor_origin, cfg)
         src_t, sel, tidx = associate(matcher, source, target, T, level.max_correspondence_distance, cfg)
     if sel.size < 1:

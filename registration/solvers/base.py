@@ -246,12 +246,22 @@ class Truncation:
         return Truncation(threshold, rotation_scales(src), geometry)
 
 
+def twist_scales(k: int, rotation_scale: np.ndarray | float) -> np.ndarray:
+    """``diag(S)`` for a twist of ``k`` coordinates: 1 for translation, the lever arms (m) for rotation.
+
+    ``S^-1 H S^-1`` compares every direction as a length (``rotation_scales``); the lever arms are
+    floored at 1e-9 m.
+    """
+    s = np.ones(k)
+    s[2 if k == 3 else 3:] = np.maximum(np.asarray(rotation_scale, dtype=float), 1e-9)
+    return s
+
+
 def has_weak_direction(H: np.ndarray, threshold: float, L: np.ndarray) -> bool:
     """Whether the scaled ``H`` (``Truncation``'s scaling) has an eigenvalue below ``threshold`` of its largest."""
-    k = H.shape[0]
-    s = np.ones(k)
-    s[2 if k == 3 else 3:] = np.maximum(L, 1e-9)
+    s = twist_scales(H.shape[0], L)
     Hs = H / np.outer(s, s)
+    k = H.shape[0]
     if k == 3:  # the eigenvalue-free bound of ``_solve3``: l1 / l3 >= 4 det / tr^3
         tr = float(np.trace(Hs))
         if tr > 0.0 and 4.0 * float(np.linalg.det(Hs)) >= threshold * tr**3:
@@ -311,40 +321,47 @@ def solve_increment(H: np.ndarray, g: np.ndarray, prior: StepPrior | None,
         H, g = prior(H, g)
     k = H.shape[0]
     if truncation is None:
-        thr, L = 1e-10, np.ones(1 if k == 3 else 3)
+        thr, L, geometry, always = 1e-10, np.ones(1 if k == 3 else 3), None, False
     else:
         thr, L = truncation.threshold, np.maximum(truncation.rotation_scale, 1e-9)
-    always = truncation is not None and truncation.always_geometry
+        geometry, always = truncation.geometry, truncation.always_geometry
     if k == 3 and not always:
         xi3 = _solve3(H, g, thr, float(L[0]))
         if xi3 is not None:
             return lie.exp_se2(xi3)
     if not np.all(np.isfinite(H)) or not np.all(np.isfinite(g)):
         return None
-    s = np.ones(k)
-    s[2 if k == 3 else 3:] = L  # rotation rows: arc length at each axis' lever arm
-    try:
-        lam, V = np.linalg.eigh(H / np.outer(s, s))
-    except np.linalg.LinAlgError:
-        return None
-    top = lam[-1]
-    if not top > 0.0 or not np.isfinite(top):
-        return None
-    gs = g / s
-    weak = lam <= thr * top
-    if (weak.any() or always) and truncation is not None and truncation.geometry is not None:
-        # weak by the weights: decide on the geometry (plus the prior's own terms)
-        Hg = truncation.geometry() + (H - H_data)
-        lam_g, V = np.linalg.eigh(Hg / np.outer(s, s))
-        strong = lam_g > thr * lam_g[-1]
-        # least squares on the strong subspace U: (U^T Hs U) a = -U^T gs, y = U a
-        U = V[:, strong]
-        Hr = U.T @ (H / np.outer(s, s)) @ U
-        lr, Vr = np.linalg.eigh(Hr)
-        inv = np.where(lr > 1e-10 * lr[-1], 1.0 / np.where(lr > 0.0, lr, 1.0), 0.0) if lr.size else lr
-        y = -(U @ (Vr @ (inv * (Vr.T @ (U.T @ gs)))))
-        return lie.exp(y / s)
-    # scaled system (S^-1 H S^-1) y = -S^-1 g with xi = S^-1 y; no step along the weak eigenvectors
-    inv = np.where(weak, 0.0, 1.0 / np.where(lam > 0.0, lam, 1.0))
-    xi = -(V @ (inv * (V.T @ gs))) / s
-    return lie.exp(xi)
+    # scaled system (S^-1 H S^-1) y = -S^-1 g with xi = S^-1 y
+    s = twist_scales(k, L)
+    ss = np.outer(s, s)
+    Hs, gs = H / ss, g / s
+    if not always:
+        try:
+            lam, V = np.linalg.eigh(Hs)
+        except np.linalg.LinAlgError:
+            return None
+        top = lam[-1]
+        if not top > 0.0 or not np.isfinite(top):
+            return None
+        weak = lam <= thr * top
+        if not (weak.any() and geometry is not None):
+            # no step along the weak eigenvectors
+            inv = np.where(weak, 0.0, 1.0 / np.where(lam > 0.0, lam, 1.0))
+            return lie.exp(-(V @ (inv * (V.T @ gs))) / s)
+    assert geometry is not None
+    # weak by the weights (or point-to-point's own Hessian, which never is): decide on the
+    # geometry, plus the prior's own terms
+    return lie.exp(_restricted_solve(Hs, gs, (geometry() + (H - H_data)) / ss, thr) / s)
+
+
+def _restricted_solve(Hs: np.ndarray, gs: np.ndarray, Hg: np.ndarray, threshold: float) -> np.ndarray:
+    """``y`` minimising the scaled system ``Hs y = -gs`` on the span ``U`` of ``Hg``'s strong eigenvectors.
+
+    ``(U^T Hs U) a = -U^T gs``, ``y = U a``; a direction of ``Hg`` is strong when its eigenvalue is
+    above ``threshold`` times the largest.
+    """
+    lam_g, V = np.linalg.eigh(Hg)
+    U = V[:, lam_g > threshold * lam_g[-1]]
+    lr, Vr = np.linalg.eigh(U.T @ Hs @ U)
+    inv = np.where(lr > 1e-10 * lr[-1], 1.0 / np.where(lr > 0.0, lr, 1.0), 0.0) if lr.size else lr
+    return -(U @ (Vr @ (inv * (Vr.T @ (U.T @ gs)))))

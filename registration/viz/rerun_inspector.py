@@ -96,6 +96,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from ..solvers.base import twist_scales
+
 __all__ = [
     "RerunInspector",
     "estimate_source_centroid",
@@ -201,10 +203,7 @@ def _scaled_eigen(H: np.ndarray, rotation_scale: np.ndarray) -> tuple[np.ndarray
 
     The eigenvectors are in scaled coordinates (translation in m, rotation in m of arc).
     """
-    k = H.shape[0]
-    d = 2 if k == 3 else 3
-    s = np.ones(k)
-    s[d:] = np.maximum(np.asarray(rotation_scale, dtype=float), 1e-9)
+    s = twist_scales(H.shape[0], rotation_scale)
     return np.linalg.eigh(H / np.outer(s, s))
 
 

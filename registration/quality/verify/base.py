@@ -15,8 +15,21 @@ from ...types import Check, Cloud, QualityVerdict
 if TYPE_CHECKING:
     from ...backends.base import LevelOutcome
     from ...config.schema import ICPConfig
+    from ...correspondences.kdtree import KDTreeMatcher
 
 __all__ = ["SAMPLE", "SIGNALS", "Signal", "VerifyContext", "combine", "run_signals", "sample_indices"]
+
+
+#: the verification's statistics (shares, medians) are taken over at most this many points
+SAMPLE = 4000
+
+
+def sample_indices(n: int) -> np.ndarray:
+    """At most ``SAMPLE`` indices out of ``n``, an even stride (deterministic; a share over 4000
+    points is within about 1 % of the share over all of them)."""
+    if n <= SAMPLE:
+        return np.arange(n)
+    return np.linspace(0, n - 1, SAMPLE).astype(np.int64)
 
 
 @dataclass(frozen=True, eq=False)
@@ -37,23 +50,17 @@ class VerifyContext:
         The distance gate (m) of the finest level (``inf`` without one).
     sensor_origin : (d,) array or None
         The target sensor's origin in the centred target frame; None when unknown.
-    sample : (n,) int array
-        The source points the statistics are taken over (``sample_indices``:
-        all of them up to 4000, an even stride beyond).
-    nn_distance : callable
-        ``() -> (n,)`` Euclidean distance of every sampled aligned source point to its nearest
-        target point (``inf`` where none is within the gate); computed once, on first use.
-    score : callable
-        ``(T_centred) -> float``: the tight fitness (share of source points within one
-        resolution of the target) at any centred pose; compares restarts with the result.
+    matcher : KDTreeMatcher
+        The kd-tree of the target (shared with the diagnostics' association).
     T_original : (d+1, d+1) array
         The pose between the original frames (for ``swap``).
     rerun : callable or None
         Thorough signals: ``(T_init_centred) -> LevelOutcome``, the same registration from
         another guess on the same prepared pair; None where it cannot run.
     swap : callable or None
-        Thorough: ``() -> (T_source_target, converged)`` between the original frames, target
-        registered onto source from the inverse of the pose; None where it cannot run.
+        Thorough: ``(T_target_source) -> (T_source_target, converged)`` between the original
+        frames, target registered onto source from the inverse of the pose; None where it
+        cannot run.
     adopt : bool
         Whether a better alignment a restart finds becomes the result (a registration) or fails
         the pose (``registration.diagnose`` of a given pose).
@@ -66,18 +73,22 @@ class VerifyContext:
     resolution: float
     gate: float
     sensor_origin: np.ndarray | None
-    sample: np.ndarray
-    nn_distance: Callable[[], np.ndarray]
-    score: Callable[[np.ndarray], float]
+    matcher: KDTreeMatcher
     T_original: np.ndarray
     rerun: Callable[[np.ndarray], LevelOutcome] | None = None
-    swap: Callable[[], tuple[np.ndarray, bool]] | None = None
+    swap: Callable[[np.ndarray], tuple[np.ndarray, bool]] | None = None
     adopt: bool = False
     _cache: dict = field(default_factory=dict)
 
     def better(self) -> LevelOutcome | None:
         """A better alignment a thorough signal found (the registration then takes it), or None."""
         return self._cache.get("better")
+
+    @property
+    def sample(self) -> np.ndarray:
+        """(n,) indices of the source points the statistics are taken over (``sample_indices``:
+        all of them up to ``SAMPLE``, an even stride beyond)."""
+        return sample_indices(len(self.source))
 
     def aligned_source(self) -> np.ndarray:
         """(N, d) source points at the pose, in the centred target frame."""
@@ -89,6 +100,21 @@ class VerifyContext:
     def aligned_sample(self) -> np.ndarray:
         """(n, d) the sampled source points (``sample``) at the pose."""
         return self.aligned_source()[self.sample]
+
+    def nn_distance(self) -> np.ndarray:
+        """(n,) Euclidean distance of every sampled aligned source point to its nearest target
+        point (``inf`` where none is within the gate); computed once."""
+        if "nn" not in self._cache:
+            dist, idx = self.matcher.match(self.aligned_sample(), self.gate if np.isfinite(self.gate) else None)
+            self._cache["nn"] = np.where(idx >= 0, dist, np.inf)
+        return self._cache["nn"]
+
+    def score(self, T_c: np.ndarray) -> float:
+        """The tight fitness (share of the sampled source points within one resolution of the
+        target) at any centred pose ``T_c``: compares restarts with the result."""
+        d = self.source.dim
+        _, idx = self.matcher.match(self.source.points[self.sample] @ T_c[:d, :d].T + T_c[:d, d], self.resolution)
+        return float(np.mean(idx >= 0))
 
 
 @dataclass(frozen=True)
@@ -118,18 +144,6 @@ class Signal:
 
 
 SIGNALS: Registry[Signal] = Registry("verification signal", discover="registration.quality.verify.signals")
-
-
-#: the verification's statistics (shares, medians) are taken over at most this many points
-SAMPLE = 4000
-
-
-def sample_indices(n: int) -> np.ndarray:
-    """At most ``SAMPLE`` indices out of ``n``, an even stride (deterministic; a share over 4000
-    points is within about 1 % of the share over all of them)."""
-    if n <= SAMPLE:
-        return np.arange(n)
-    return np.linspace(0, n - 1, SAMPLE).astype(np.int64)
 
 
 def skipped(name: str, why: str) -> Check:

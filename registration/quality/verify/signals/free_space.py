@@ -24,10 +24,10 @@ from ..base import SIGNALS, Signal, VerifyContext, skipped
 NAME = "free_space"
 
 
-def _angular_step(scan, rng: np.ndarray, resolution: float) -> float:
-    """The image's cell size (rad): the scan's beam spacing when known, else one resolution at the median range."""
-    if scan.dim == 2 and scan.angle_increment:
-        step = abs(float(scan.angle_increment))
+def _angular_step(target, rng: np.ndarray, resolution: float) -> float:
+    """The image's cell size (rad): the target's beam spacing when known, else one resolution at the median range."""
+    if target.dim == 2 and target.angle_increment:
+        step = abs(float(target.angle_increment))
     else:
         step = resolution / max(float(np.median(rng)), 1e-9)
     return min(max(step, math.radians(0.1)), math.radians(3.0))
@@ -64,18 +64,18 @@ def _nearest_around(zbuf: np.ndarray, ia: np.ndarray, ie: np.ndarray, n_az: int,
     return best
 
 
-def in_free_space(scan, scan_points: np.ndarray, origin: np.ndarray, query: np.ndarray, resolution: float,
+def in_free_space(target, origin: np.ndarray, query: np.ndarray, resolution: float,
                   margin: float) -> tuple[int, int] | str:
-    """How many ``query`` points (the aligned source) lie in the free space the scan (the target) observed.
+    """How many ``query`` points (the aligned source) lie in the free space the target observed.
 
     Parameters
     ----------
-    scan : Cloud
-        The scan (its beam spacing, when it has one, sets the image's cells).
-    scan_points, query : (M, d), (N, d) arrays
-        The scan's points and the points tested, in one frame.
+    target : Cloud
+        The scan whose free space is tested (its beam spacing, when it has one, sets the cells).
     origin : (d,) array
-        The scan's sensor origin in that frame.
+        Its sensor origin, in its frame.
+    query : (N, d) array
+        The points tested, in the target's frame.
     resolution, margin : float
         The scene's resolution (m) and the margin (m) in front of a return.
 
@@ -84,15 +84,15 @@ def in_free_space(scan, scan_points: np.ndarray, origin: np.ndarray, query: np.n
     (n_in_free_space, n_tested) or str
         The counts, or why the test cannot run.
     """
-    tr, taz, tel = _polar(scan_points, origin)
+    tr, taz, tel = _polar(target.points, origin)
     keep = tr > 1e-9
     tr, taz = tr[keep], taz[keep]
     tel = None if tel is None else tel[keep]
     if tr.size < 10:
         return f"the target has {tr.size} points away from its sensor origin"
-    step = _angular_step(scan, tr, resolution)
+    step = _angular_step(target, tr, resolution)
     n_az = max(int(math.ceil(2 * math.pi / step)), 3)
-    # rows only over the elevations the scan covers (a spinning LiDAR sees ~30 deg of them)
+    # rows only over the elevations the target covers (a spinning LiDAR sees ~30 deg of them)
     el0 = 0.0 if tel is None else float(tel.min())
     n_el = 1 if tel is None else int(math.floor((float(tel.max()) - el0) / step)) + 1
     zbuf = np.full(n_az * n_el, np.inf)
@@ -115,8 +115,7 @@ def measure(ctx: VerifyContext) -> Check:
     if ctx.sensor_origin is None:
         return skipped(NAME, "the target's sensor origin is unknown (verify.sensor_origin: none)")
     margin = opts.free_space_margin * ctx.resolution
-    out = in_free_space(ctx.target, ctx.target.points, ctx.sensor_origin, ctx.aligned_sample(), ctx.resolution,
-                        margin)
+    out = in_free_space(ctx.target, ctx.sensor_origin, ctx.aligned_sample(), ctx.resolution, margin)
     if isinstance(out, str):
         return skipped(NAME, out)
     share = out[0] / out[1]

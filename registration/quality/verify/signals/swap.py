@@ -20,7 +20,7 @@ def measure(ctx: VerifyContext) -> Check:
     opts = ctx.cfg.verify
     if ctx.swap is None:
         return skipped(NAME, "no registration to swap (registration.diagnose judges a pose it did not find)")
-    T_ba, converged = ctx.swap()
+    T_ba, converged = ctx.swap(ctx.T_original)
     if not converged:
         return Check(NAME, float("inf"), opts.swap_tolerance, False,
                      "swap: registering the target onto the source did not converge")
