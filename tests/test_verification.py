@@ -180,6 +180,7 @@ def test_restarts_take_a_better_alignment_and_say_so(room):
                     verify={"mode": "thorough", "restarts": 8, "restart_rotation_deg": 30.0})
     assert res.extras.get("taken_from_restart") is True
     assert "was taken" in res.check("restarts").detail
+    assert res.check("swap").passed is True  # measured again at the pose taken, not skipped
     E = lie.inverse(T) @ res.T_target_source
     assert np.linalg.norm(E[:2, 2]) < 0.02 and abs(np.degrees(lie.log(E)[2])) < 0.5
     assert res.quality.passed

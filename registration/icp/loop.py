@@ -276,11 +276,13 @@ class ICP:
                                                      self.solver, pair.frame, outcome, pair.T_init, reruns)
         extras: dict = {}
         if better is not None:
-            # a restart found a clearly better alignment: it is the result (the restarts' check says so)
+            # a restart found a clearly better alignment: it is the result (the restarts' check says so,
+            # and is kept); the other signals, swap included, are measured again at the new pose
             checks = [c for c in fields["verification"] if c.name == "restarts"]
             outcome = better
+            again = None if reruns is None else Rerun(None, reruns.swap, reruns.adopt)
             fields, fixed_point, _ = diagnose_level(finest.source, finest.target, finest.level, outcome.T, cfg,
-                                                    self.solver, pair.frame, outcome, pair.T_init, None)
+                                                    self.solver, pair.frame, outcome, pair.T_init, again)
             kept = tuple(c for c in fields["verification"] if c.name != "restarts") + tuple(checks)
             fields["verification"] = kept
             extras["taken_from_restart"] = True
