@@ -57,8 +57,8 @@ def covariance_from_hessian(
     lam, V, weak = degeneracy.scaled_eigenvalues, degeneracy.scaled_eigenvectors, degeneracy.weak
     if not lam[-1] > 0.0:
         return np.full((k, k), np.inf), sigma2
-    lam_eff = np.where(weak, WEAK_INFORMATION * lam[-1], lam)
-    var = sigma2 / np.where(lam_eff > 0.0, lam_eff, WEAK_INFORMATION * lam[-1])
+    # weak: lam < threshold * lam[-1]; every other eigenvalue is positive
+    var = sigma2 / np.where(weak, WEAK_INFORMATION * lam[-1], lam)
     s = degeneracy.scale
     # scaled twist y = S xi: cov(xi) = S^-1 cov(y) S^-1
     cov = (V * var) @ V.T / np.outer(s, s)

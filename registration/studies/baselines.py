@@ -53,7 +53,8 @@ from ..preprocess import pca_normals
 from ..types import Cloud, RegistrationError
 
 __all__ = [
-    "BASELINES", "BaselineOutcome", "kiss_config", "lift_points", "lift_pose", "orthonormalize", "project_pose",
+    "BASELINES", "BaselineOutcome", "kiss_config", "lift_points", "lift_pose", "open3d_evaluation", "orthonormalize",
+    "project_pose",
     "run_baseline",
 ]
 
@@ -207,6 +208,20 @@ def _o3d_cloud(points: np.ndarray, normals: np.ndarray | None = None):
     if normals is not None:
         pc.normals = o3d.utility.Vector3dVector(lift_points(normals))
     return pc
+
+
+def open3d_evaluation(source: Cloud, target: Cloud, T: np.ndarray, cfg) -> tuple[float, float]:
+    """Open3D's ``evaluate_registration`` fitness and inlier RMSE of ``T`` at the diagnostics' gate
+    (``cfg.max_correspondence_distance``, 1 m without one): the peers' verdict figures.
+
+    2D scans are lifted to z = 0 and the pose to SE(3), as for the baselines.
+    """
+    import open3d as o3d
+
+    gate = cfg.max_correspondence_distance or 1.0
+    ev = o3d.pipelines.registration.evaluate_registration(_o3d_cloud(source.points), _o3d_cloud(target.points),
+                                                          float(gate), lift_pose(T))
+    return float(ev.fitness), float(ev.inlier_rmse)
 
 
 def _o3d_kernel(opts: dict):

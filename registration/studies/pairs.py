@@ -33,7 +33,7 @@ from ..evaluation import pose_error
 from ..icp.loop import ICP
 from ..quality.verify import SIGNALS
 from ..types import RegistrationError
-from .baselines import orthonormalize, run_baseline
+from .baselines import open3d_evaluation, orthonormalize, run_baseline
 from .datasets import load_pair, pair_ids
 from .engine import StudyError, resume_and_execute, rows_to_frame, spec_hash
 from .perturb import Level, parse_levels, perturbation, run_seed
@@ -296,29 +296,6 @@ def _diagnose(spec: dict, pair, T_est: np.ndarray, row: dict) -> None:
         row["o3d_fitness"], row["o3d_inlier_rmse"] = open3d_evaluation(pair.source, pair.target, T_est, cfg)
     except Exception as exc:  # Open3D missing or failing: the columns stay empty
         row["quality_reasons"] += f" (open3d evaluation failed: {type(exc).__name__})"
-
-
-def open3d_evaluation(source, target, T: np.ndarray, cfg) -> tuple[float, float]:
-    """Open3D's ``evaluate_registration`` fitness and inlier RMSE of ``T`` at the diagnostics' gate.
-
-    2D scans are lifted to z = 0 (and the pose to SE(3)), as for the peer baselines.
-    """
-    import open3d as o3d
-
-    def pcd(points: np.ndarray):
-        p = np.array(points, dtype=float)  # a writeable copy: Open3D refuses read-only arrays
-        if p.shape[1] == 2:
-            p = np.column_stack([p, np.zeros(len(p))])
-        return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
-
-    T = np.asarray(T, float)
-    if T.shape == (3, 3):
-        T4 = np.eye(4)
-        T4[:2, :2], T4[:2, 3] = T[:2, :2], T[:2, 2]
-        T = T4
-    gate = cfg.max_correspondence_distance or 1.0
-    ev = o3d.pipelines.registration.evaluate_registration(pcd(source.points), pcd(target.points), float(gate), T)
-    return float(ev.fitness), float(ev.inlier_rmse)
 
 
 def execute_run(spec: dict) -> dict:
