@@ -17,6 +17,7 @@ from . import lie
 from .config import resolve_config
 from .icp.loop import ICP
 from .io import read_carmen, read_relations, scan_to_cloud
+from .lie import pose_error
 
 
 @dataclass(frozen=True)
@@ -54,13 +55,6 @@ class RelationErrors:
             "median_iterations": float(np.median(self.iterations)),
             "median_ms": float(np.median(self.seconds) * 1e3),
         }
-
-
-def pose_error(T_est: np.ndarray, T_ref: np.ndarray) -> tuple[float, float]:
-    """Translation norm (m) and rotation angle (deg) of ``T_ref^-1 @ T_est``."""
-    E = lie.inverse(T_ref) @ T_est
-    d = E.shape[0] - 1
-    return float(np.linalg.norm(E[:d, d])), float(np.degrees(lie.rotation_angle(E)))
 
 
 def evaluate_relations(

@@ -32,6 +32,7 @@ __all__ = [
     "log_se2",
     "log_se3",
     "is_rigid",
+    "pose_error",
     "rotation_angle",
     "skew",
     "transform_points",
@@ -216,6 +217,13 @@ def rotation_angle(T: np.ndarray) -> float:
     # atan2 of (sin, cos) is accurate for tiny angles too, where arccos of the trace is not
     s = 0.5 * math.sqrt((R[2, 1] - R[1, 2]) ** 2 + (R[0, 2] - R[2, 0]) ** 2 + (R[1, 0] - R[0, 1]) ** 2)
     return math.atan2(s, (R[0, 0] + R[1, 1] + R[2, 2] - 1.0) / 2.0)
+
+
+def pose_error(T_est: np.ndarray, T_ref: np.ndarray) -> tuple[float, float]:
+    """Translation norm (m) and rotation angle (deg) of ``T_ref^-1 @ T_est``."""
+    E = inverse(T_ref) @ T_est
+    d = E.shape[0] - 1
+    return float(np.linalg.norm(E[:d, d])), float(np.degrees(rotation_angle(E)))
 
 
 def is_rigid(T: np.ndarray, atol: float = 1e-6) -> bool:

@@ -45,9 +45,8 @@ def perturbations(d: int, n: int, translation: float, rotation_deg: float) -> li
 
 
 def _apart(A: np.ndarray, B: np.ndarray, res: float) -> bool:
-    E = lie.inverse(A) @ B
-    d = E.shape[0] - 1
-    return bool(np.linalg.norm(E[:d, d]) > AGREE_T * res or np.degrees(lie.rotation_angle(E)) > AGREE_DEG)
+    t, r = lie.pose_error(B, A)
+    return t > AGREE_T * res or r > AGREE_DEG
 
 
 def measure(ctx: VerifyContext) -> Check:

@@ -24,10 +24,8 @@ def measure(ctx: VerifyContext) -> Check:
     if not converged:
         return Check(NAME, float("inf"), opts.swap_tolerance, False,
                      "swap: registering the target onto the source did not converge")
-    E = ctx.T_original @ T_ba
-    d = E.shape[0] - 1
-    t = float(np.linalg.norm(E[:d, d])) / ctx.resolution
-    r = float(np.degrees(lie.rotation_angle(E)))
+    t_m, r = lie.pose_error(ctx.T_original @ T_ba, np.eye(T_ba.shape[0]))
+    t = t_m / ctx.resolution
     ok = t <= opts.swap_tolerance and r <= opts.swap_tolerance_deg
     detail = "" if ok else (f"swap: registering the target onto the source does not give the inverse pose "
                             f"(round trip {t * ctx.resolution:.3g} m / {r:.2g} deg, at most "
