@@ -12,7 +12,7 @@ import numpy as np
 
 from . import lie
 
-__all__ = ["degenerate_scene", "lidar_pair", "street_scene", "simulate_lidar_scan"]
+__all__ = ["degenerate_offset", "degenerate_scene", "lidar_pair", "street_scene", "simulate_lidar_scan"]
 
 
 def street_scene(seed: int = 0, length: float = 120.0) -> dict:
@@ -185,3 +185,18 @@ def degenerate_scene(kind: str, seed: int = 0, n: int = 800, noise: float = 0.00
     Ti = lie.inverse(T)
     src = src_world @ Ti[:d, :d].T + Ti[:d, d]
     return (src + rng.normal(0.0, noise, src.shape), tgt + rng.normal(0.0, noise, tgt.shape), T)
+
+
+def degenerate_offset(kind: str) -> np.ndarray:
+    """An initial guess's error for ``degenerate_scene(kind)``, wrong only along its degenerate directions.
+
+    A left factor in the target frame (``init = degenerate_offset(kind) @ T_target_source``):
+    0.3 m along the corridor or the tunnel; 0.3 m, -0.2 m and 3 deg of yaw in the floor's plane.
+    """
+    d = 2 if kind == "corridor" else 3
+    P = np.eye(d + 1)
+    P[0, d] = 0.3
+    if kind == "floor":
+        P[1, d] = -0.2
+        P[:3, :3] = lie.exp(np.r_[0.0, 0.0, 0.0, 0.0, 0.0, np.radians(3.0)])[:3, :3]
+    return P

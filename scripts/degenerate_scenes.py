@@ -19,20 +19,11 @@ import numpy as np
 
 import registration as reg
 from registration import lie
-from registration.simulate import degenerate_scene
+from registration.simulate import degenerate_offset, degenerate_scene
 
 SCENES = (("corridor", 800, ("point_to_line", "gicp", "point_to_point"), [0], []),
           ("tunnel", 20000, ("point_to_plane", "gicp", "point_to_point"), [0], []),
           ("floor", 4000, ("point_to_plane", "gicp", "point_to_point"), [0, 1], [2]))
-
-
-def offset(d: int, kind: str) -> np.ndarray:
-    P = np.eye(d + 1)
-    P[0, d] = 0.3
-    if kind == "floor":
-        P[1, d] = -0.2
-        P[:3, :3] = lie.exp(np.r_[0.0, 0.0, 0.0, 0.0, 0.0, np.radians(3.0)])[:3, :3]
-    return P
 
 
 def main() -> None:
@@ -50,7 +41,7 @@ def main() -> None:
             for seed in range(args.seeds):
                 src, tgt, T = degenerate_scene(kind, n=n, seed=seed)
                 d = src.shape[1]
-                init = offset(d, kind) @ T
+                init = degenerate_offset(kind) @ T
                 res = reg.align(src, tgt, variant=variant, init=init, remap_degenerate=not args.no_remap)
                 moved = lie.log(res.T_target_source @ lie.inverse(init))
                 err = lie.log(res.T_target_source @ lie.inverse(T))

@@ -15,7 +15,7 @@ import pytest
 
 import registration as reg
 from registration import lie
-from registration.simulate import degenerate_scene
+from registration.simulate import degenerate_offset, degenerate_scene
 from registration.solvers import Truncation, solve_increment
 
 CASES = [  # scene, points, variant, degenerate translation axes, degenerate rotation axes, tolerance (m, deg)
@@ -33,22 +33,12 @@ CASES = [  # scene, points, variant, degenerate translation axes, degenerate rot
 ]
 
 
-def _offset(d: int, kind: str) -> np.ndarray:
-    """The initial guess's error, in the target frame: only along the degenerate directions."""
-    P = np.eye(d + 1)
-    P[0, d] = 0.3  # 0.3 m along the corridor / tunnel
-    if kind == "floor":
-        P[1, d] = -0.2
-        P[:3, :3] = lie.exp(np.r_[0.0, 0.0, 0.0, 0.0, 0.0, np.radians(3.0)])[:3, :3]
-    return P
-
-
 @pytest.mark.parametrize(("kind", "n", "variant", "deg_t", "deg_r", "tol"), CASES)
 @pytest.mark.parametrize("seed", [0, 1])
 def test_no_step_along_degenerate_directions(kind, n, variant, deg_t, deg_r, tol, seed):
     src, tgt, T = degenerate_scene(kind, n=n, seed=seed)
     d = src.shape[1]
-    init = _offset(d, kind) @ T
+    init = degenerate_offset(kind) @ T
     res = reg.align(src, tgt, variant=variant, init=init)
     assert res.converged, res.stop_reason
     # the first step is bounded (it was 1.6e25 m on a corridor with the unguarded 3x3 solve)
@@ -84,7 +74,7 @@ def test_no_step_along_degenerate_directions(kind, n, variant, deg_t, deg_r, tol
 def test_remapping_can_be_switched_off():
     """``remap_degenerate=False`` takes the plain (minimum-norm) step: the pose drifts along the corridor."""
     src, tgt, T = degenerate_scene("corridor", n=800, seed=0)
-    init = _offset(2, "corridor") @ T
+    init = degenerate_offset("corridor") @ T
     on = reg.align(src, tgt, variant="point_to_line", init=init)
     off = reg.align(src, tgt, variant="point_to_line", init=init, remap_degenerate=False)
     moved_on = abs(lie.log(on.T_target_source @ lie.inverse(init))[0])
@@ -96,7 +86,7 @@ def test_a_strong_prior_fills_the_degenerate_direction():
     """A prior pose with real information along the corridor pulls the pose there: the remapping
     truncates what the data *and* the prior leave unconstrained, not what the data alone do."""
     src, tgt, T = degenerate_scene("corridor", n=800, seed=0)
-    init = _offset(2, "corridor") @ T
+    init = degenerate_offset("corridor") @ T
     info = np.diag([1e4, 0.0, 0.0])  # 1 cm standard deviation along x at the true pose
     res = reg.align(src, tgt, variant="point_to_line", init=init, prior_pose=T, prior_information=info)
     assert abs(lie.log(res.T_target_source @ lie.inverse(T))[0]) < 0.01

@@ -209,12 +209,10 @@ def test_bunny_scans_far_apart_are_not_trusted(data_dir):
 
 def test_corridor_is_not_trusted():
     """Issue 11's corridor: degenerate along its axis; converged, but unverifiable (exit 4)."""
-    from registration.simulate import degenerate_scene
+    from registration.simulate import degenerate_offset, degenerate_scene
 
     src, tgt, T = degenerate_scene("corridor", n=800)
-    P = np.eye(3)
-    P[0, 2] = 0.3
-    res = reg.align(src, tgt, init=P @ T)
+    res = reg.align(src, tgt, init=degenerate_offset("corridor") @ T)
     assert res.converged and not res.quality.passed
     assert any("degenerate" in r for r in res.quality.reasons)
 
