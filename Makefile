@@ -25,6 +25,8 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[test]'
+	# optional: the kiss_matcher global method, where a wheel for this platform exists
+	$(PY) -m pip install -q 'kiss-matcher>=1.0.2,<2' || echo "kiss-matcher is not available here: the kiss_matcher global method is off"
 	touch $(STAMP)
 
 install: $(STAMP)

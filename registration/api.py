@@ -1,4 +1,5 @@
-"""The one-call API: ``align(source, target, ...)`` registers, ``diagnose(source, target, T, ...)`` judges a pose."""
+"""The one-call API: ``align(source, target, ...)`` registers, ``diagnose(source, target, T, ...)`` judges a pose,
+``global_align(source, target)`` proposes poses with no guess."""
 
 from __future__ import annotations
 
@@ -8,10 +9,11 @@ from typing import Any
 import numpy as np
 
 from .config import ICPConfig, resolve_config
+from .globalreg.base import GlobalAlignment, SearchWindow
 from .icp.hooks import Inspector
 from .icp.loop import ICP
 from .preprocess import as_cloud
-from .types import Cloud, Diagnostics, Result
+from .types import Cloud, Diagnostics, RegistrationError, Result
 
 
 def align(
@@ -19,7 +21,8 @@ def align(
     target: np.ndarray | Cloud,
     *,
     variant: str | None = None,
-    init: np.ndarray | None = None,
+    init: np.ndarray | str | None = None,
+    search: tuple[float, float] | None = None,
     config: str | Path | ICPConfig | dict | None = None,
     inspector: Inspector | None = None,
     prior_pose: np.ndarray | None = None,
@@ -39,8 +42,15 @@ def align(
         the config's variant, else ``point_to_line`` for 2D and ``point_to_plane`` for 3D data.
         Naming only the variant gives its recommended
         configuration (``Variant.defaults`` in ``registration.solvers``).
-    init : (d+1, d+1) array, optional
-        Initial ``T_target_source`` (e.g. from odometry). Identity when omitted.
+    init : (d+1, d+1) array or ``"global"``, optional
+        Initial ``T_target_source`` (e.g. from odometry); identity when omitted. ``"global"``: no
+        guess at all: a global alignment over the whole space (``global_align``) proposes
+        hypotheses, the best ``global_alignment.hypotheses`` are refined by this registration and
+        verified, and the verified best is returned (``Result.global_alignment`` says how).
+    search : (float, float), optional
+        ``(max_translation m, max_rotation deg)``: search a window of that size about ``init`` (or
+        the identity) instead of trusting it (2D: correlative matching over the window; 3D:
+        feature hypotheses outside it are dropped), then refine and verify as for ``"global"``.
     config : path, preset name, ICPConfig or dict, optional
         A YAML preset (a path, or a bundled name such as ``"scan2d_robust"``) or a config object;
         ``overrides`` win over it.
@@ -65,9 +75,80 @@ def align(
         For unusable input or configuration, with a one-line message.
     """
     src, tgt, cfg = _inputs(source, target, variant, config, overrides)
-    return ICP(cfg, inspector=inspector).register(
-        src, tgt, init=init, prior_pose=prior_pose, prior_information=prior_information
-    )
+    icp = ICP(cfg, inspector=inspector)
+    window = _window(init, search, src.dim)
+    if window is not None:
+        if prior_pose is not None:
+            raise RegistrationError("prior_pose cannot be combined with a global alignment or a search window")
+        from .globalreg.pipeline import register_global
+
+        return register_global(icp, src, tgt, window)
+    return icp.register(src, tgt, init=init, prior_pose=prior_pose,  # type: ignore[arg-type]
+                        prior_information=prior_information)
+
+
+def global_align(
+    source: np.ndarray | Cloud,
+    target: np.ndarray | Cloud,
+    *,
+    method: str | None = None,
+    init: np.ndarray | None = None,
+    search: tuple[float, float] | None = None,
+    config: str | Path | ICPConfig | dict | None = None,
+    **overrides: Any,
+) -> GlobalAlignment:
+    """Ranked pose hypotheses for a pair with no usable guess, before any refinement.
+
+    For pipelines of one's own (pose-graph loop closures, relocalisation): each hypothesis is a
+    ``T_target_source`` with the method's score; ``align(..., init="global")`` refines and
+    verifies them.
+
+    Parameters
+    ----------
+    source, target : (N, d) / (M, d) arrays or Cloud
+        Points in their own frames, metres.
+    method : str, optional
+        A global method (``registration variants`` lists them): ``correlative`` (2D),
+        ``tls``, ``ransac``, ``fgr``, ``kiss_matcher`` (3D); default ``global_alignment.method``.
+    init, search : optional
+        A window ``(max_translation m, max_rotation deg)`` about the guess ``init``; default the
+        whole space.
+    config, **overrides
+        As for ``align``: the cleaning (invalid points, crop, outliers) and ``global_alignment``'s options.
+
+    Returns
+    -------
+    GlobalAlignment
+        ``hypotheses`` best first (empty when none was found), ``method``, ``time_s``, ``details``.
+
+    Raises
+    ------
+    RegistrationError
+        For unusable input or configuration, with a one-line message.
+    """
+    if method is not None:
+        overrides["global_alignment"] = {**overrides.get("global_alignment", {}), "method": method}
+    src, tgt, cfg = _inputs(source, target, None, config, overrides)
+    from .globalreg.pipeline import propose
+
+    window = _window("global" if init is None else init, search, src.dim)
+    assert window is not None
+    icp = ICP(cfg)
+    return propose(icp.prepare(src, tgt, window.center), window, cfg)
+
+
+def _window(init: np.ndarray | str | None, search: tuple[float, float] | None, dim: int) -> SearchWindow | None:
+    """The search window ``init`` and ``search`` ask for, or None for a plain registration."""
+    if isinstance(init, str):
+        if init != "global":
+            raise RegistrationError(f"init must be a {dim + 1}x{dim + 1} matrix or 'global', got {init!r}")
+        if search is not None:
+            raise RegistrationError("init='global' searches the whole space; a search window needs a guess "
+                                    "(init=T) to centre on")
+        return SearchWindow.make(dim)
+    if search is None:
+        return None
+    return SearchWindow.make(dim, init, search)
 
 
 def diagnose(

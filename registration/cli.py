@@ -36,6 +36,12 @@ app = typer.Typer(
 
 
 
+def _global_names() -> tuple[str, ...]:
+    from .globalreg.base import GLOBAL_METHODS
+
+    return GLOBAL_METHODS.names()
+
+
 def _fail(msg: str, code: int = EXIT_USAGE) -> None:
     typer.echo(f"error: {msg}", err=True)
     raise typer.Exit(code)
@@ -124,9 +130,23 @@ def _summary(result) -> str:
                      + "; ".join(np.array2string(v, precision=3) for v in result.degenerate_directions))
     if result.verification:
         lines.append("verification: " + "   ".join(_check_line(c) for c in result.verification))
+    g = result.global_alignment
+    if g is not None:
+        lines.append(_global_line(g))
     verdict = "PASS" if result.quality.passed else "FAIL: " + "; ".join(result.quality.reasons)
     lines.append(f"quality: {verdict}")
     return "\n".join(lines)
+
+
+def _global_line(g) -> str:
+    """``global alignment: tls over the whole space, 312 ms, 3 hypotheses, 1 refined (evidence ...)``."""
+    refined = [c for c in g.candidates if c.T_refined is not None]
+    fits = ", ".join(f"{c.evidence:.2f}{'' if c.verified else '?'}" for c in refined)
+    margin = "" if not np.isfinite(g.margin) else f"; runner-up at {100 * g.margin:.0f} % of the best"
+    chosen = "none found" if g.chosen < 0 else f"hypothesis {g.chosen + 1} taken"
+    return (f"global alignment: {g.method} over {g.window}, {1000 * g.time_s:.0f} ms, {len(g.candidates)} "
+            f"hypotheses, {len(refined)} refined (evidence {fits or '-'}; ? = unverified); {chosen}{margin}"
+            + ("; AMBIGUOUS" if g.ambiguous else ""))
 
 
 def _check_line(c) -> str:
@@ -144,7 +164,12 @@ def align(
     config: Annotated[str | None, typer.Option(help="YAML preset: a path, or a bundled name ("
                                                     + ", ".join(resources.presets()) + ").")] = None,
     init: Annotated[str | None, typer.Option(help="Initial T_target_source: matrix file, x,y,yaw or "
-                                                  "x,y,z,roll,pitch,yaw (m, rad).")] = None,
+                                                  "x,y,z,roll,pitch,yaw (m, rad), or 'global' (no guess: "
+                                                  "global alignment, then ICP and verification).")] = None,
+    search: Annotated[str | None, typer.Option(help="Search a window about --init instead of trusting it: "
+                                                    "max translation (m), max rotation (deg), e.g. 3,180.")] = None,
+    global_method: Annotated[str | None, typer.Option(help="Global method for --init global / --search: auto | "
+                                                           + " | ".join(_global_names()) + ".")] = None,
     backend: Annotated[str | None, typer.Option(help=" | ".join(BACKENDS.names()))] = None,
     voxel: Annotated[str | None, typer.Option(help="Voxel size (m), or a coarse-to-fine list: 1.0,0.5,0.25")] = None,
     max_distance: Annotated[float | None, typer.Option(help="Correspondence distance gate (m).")] = None,
@@ -163,11 +188,13 @@ def align(
     from .api import align as do_align
     from .types import RegistrationError
 
-    src, tgt, T0, cfg, choice, warnings = _align_inputs(source, target, variant, config, init, backend, voxel,
-                                                         max_distance, verify)
+    is_global = init is not None and init.strip().lower() == "global"
+    window = _parse_search(search, is_global)
+    src, tgt, T0, cfg, choice, warnings = _align_inputs(source, target, variant, config, None if is_global else init,
+                                                         backend, voxel, max_distance, verify, global_method)
     insp = _inspector(rerun, rerun_spawn)
     try:
-        result = do_align(src, tgt, init=T0, config=cfg, inspector=insp)
+        result = do_align(src, tgt, init="global" if is_global else T0, search=window, config=cfg, inspector=insp)
     except RegistrationError as exc:
         _fail(f"{source} onto {target}: {exc}")
     finally:
@@ -185,7 +212,23 @@ def align(
     _report(result, _payload(result, cfg, T0, choice), output, as_json, quiet)
 
 
-def _align_inputs(source, target, variant, config, init, backend, voxel, max_distance, verify=None):
+def _parse_search(spec: str | None, is_global: bool) -> tuple[float, float] | None:
+    """``--search 3,180`` as (metres, degrees); exit 2 when malformed or combined with --init global."""
+    if spec is None:
+        return None
+    if is_global:
+        _fail("--search needs a guess to centre on (--init x,y,yaw or a matrix); --init global searches everywhere")
+    try:
+        t, r = (float(v) for v in spec.split(","))
+    except ValueError:
+        _fail(f"--search {spec!r}: expected max translation (m), max rotation (deg), e.g. 3,180")
+    if not (np.isfinite(t) and t > 0) or not (np.isfinite(r) and r >= 0):
+        _fail(f"--search {spec!r}: the translation must be > 0 m and the rotation >= 0 deg")
+    return t, r
+
+
+def _align_inputs(source, target, variant, config, init, backend, voxel, max_distance, verify=None,
+                  global_method=None):
     """Both clouds, the initial pose, the configuration (and the variant choice), warnings; exit 2 on bad input."""
     from .config import resolve_config
     from .io import load_cloud
@@ -203,6 +246,8 @@ def _align_inputs(source, target, variant, config, init, backend, voxel, max_dis
                 warnings.append(f"warning: {name}: {n_bad} rows with NaN/inf are dropped")
         T0 = _parse_init(init, src.dim)
         overrides = _flag_overrides(max_distance=max_distance, backend=backend, voxel=voxel, verify=verify)
+        if global_method is not None:
+            overrides["global_alignment"] = {"method": global_method}
         choice = None
         if variant == "auto":
             from .choose import choose_variant
@@ -349,7 +394,8 @@ def study(
 @app.command()
 def variants() -> None:
     """List every variant, kernel, backend and option with its meaning, default and range (from the registries)."""
-    from .config.schema import ICPConfig, QualityGates, VerifyOptions
+    from .config.schema import GlobalOptions, ICPConfig, QualityGates, VerifyOptions
+    from .globalreg.base import GLOBAL_METHODS
     from .quality.verify import SIGNALS
     from .weighting import KERNELS
 
@@ -369,9 +415,15 @@ def variants() -> None:
     typer.echo("verification signals (verify.*):")
     for sig in SIGNALS.entries():
         typer.echo(f"  {sig.name}{' (thorough)' if sig.thorough else ''}: {sig.description}")
+    typer.echo("global methods (global_alignment.method; --init global, --search):")
+    for m in GLOBAL_METHODS.entries():
+        why = m.missing()
+        dims = "/".join(f"{d}D" for d in m.dims)
+        typer.echo(f"  {m.name} ({dims}): {m.description}" + ("" if why is None else f" [unavailable: {why}]"))
     typer.echo("presets: " + ", ".join(resources.presets()))
     for title, model in (("options", ICPConfig), ("quality gates (quality.*)", QualityGates),
-                         ("verification (verify.*)", VerifyOptions)):
+                         ("verification (verify.*)", VerifyOptions),
+                         ("global alignment (global_alignment.*)", GlobalOptions)):
         typer.echo(f"\n{title}:")
         for name, f in model.model_fields.items():
             rng = [f"{type(m).__name__.lower()} {getattr(m, type(m).__name__.lower(), '')}"

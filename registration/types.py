@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Check", "Cloud", "Diagnostics", "IterationRecord", "QualityVerdict", "Result", "RegistrationError",
-           "StopReason"]
+__all__ = ["Check", "Cloud", "Diagnostics", "GlobalCandidate", "GlobalReport", "IterationRecord", "QualityVerdict",
+           "Result", "RegistrationError", "StopReason"]
 
 
 class RegistrationError(ValueError):
@@ -234,6 +234,93 @@ class QualityVerdict:
         return self.passed
 
 
+@dataclass(frozen=True, eq=False)
+class GlobalCandidate:
+    """One hypothesis of a global alignment, and what the refinement made of it.
+
+    Attributes
+    ----------
+    T_hypothesis : (d+1, d+1) float array
+        The pose the global method proposed (``T_target_source``, the clouds' own frames).
+    score : float
+        The method's own score of it (``GlobalReport.method``'s unit: mean likelihood for
+        ``correlative``, consistent feature matches for the 3D methods).
+    T_refined : (d+1, d+1) float array or None
+        The pose ICP reached from it; None when it was not refined (below
+        ``global_alignment.min_relative_score`` of the best, or beyond ``hypotheses``).
+    evidence : float
+        At ``T_refined``: the ranking score, the share of source points within one resolution of
+        the target minus the share in the target's observed free space
+        (``globalreg.pipeline.evidence``; NaN when not refined).
+    verified : bool or None
+        Whether the refined pose converged and passed the gates and the verification; None when
+        not refined.
+    """
+
+    T_hypothesis: np.ndarray
+    score: float
+    T_refined: np.ndarray | None = None
+    evidence: float = float("nan")
+    verified: bool | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "T_hypothesis", _frozen(self.T_hypothesis))
+        object.__setattr__(self, "T_refined", _frozen(self.T_refined))
+
+
+@dataclass(frozen=True, eq=False)
+class GlobalReport:
+    """How a global alignment found the initial pose of a registration (``Result.global_alignment``).
+
+    Attributes
+    ----------
+    method : str
+        The global method that ran (``registration.globalreg.GLOBAL_METHODS``).
+    window : str
+        Where the pose was looked for, in words (``the whole space``, ``±3 m / ±180 deg about the guess``).
+    time_s : float
+        Wall time of the global method, features included (s); the refinements are not counted.
+    candidates : tuple of GlobalCandidate
+        The method's hypotheses, best first, with their refinements.
+    chosen : int
+        Index into ``candidates`` of the one whose refinement is the result; -1 when the method
+        found none (the result is then a registration from the window's centre, and fails).
+    T_initial : (d+1, d+1) float array
+        The pose handed to the refinement that became the result.
+    margin : float
+        Ranking score (``GlobalCandidate.evidence``) of the best *distinct* alternative whose
+        verification signals pass, divided by the result's (in [0, 1]; NaN when there is none):
+        near 1, the scene has several equally good answers.
+    ambiguous : bool
+        True when ``margin`` reached ``global_alignment.ambiguity``: the verdict fails.
+    details : dict
+        The method's facts, JSON-ready (feature voxel, matches, lattice size, ...).
+    """
+
+    method: str
+    window: str
+    time_s: float
+    candidates: tuple[GlobalCandidate, ...]
+    chosen: int
+    T_initial: np.ndarray
+    margin: float = float("nan")
+    ambiguous: bool = False
+    details: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "T_initial", _frozen(self.T_initial))
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready fields (arrays as nested lists)."""
+        out: dict[str, Any] = {k: getattr(self, k) for k in ("method", "window", "time_s", "chosen", "margin",
+                                                          "ambiguous", "details")}
+        out["T_initial"] = self.T_initial.tolist()
+        out["candidates"] = [{"T_hypothesis": c.T_hypothesis.tolist(), "score": c.score,
+                              "T_refined": None if c.T_refined is None else c.T_refined.tolist(),
+                              "evidence": c.evidence, "verified": c.verified} for c in self.candidates]
+        return out
+
+
 _ARRAY_FIELDS = ("T_target_source", "hessian", "linearization_point", "eigenvalues", "eigenvectors",
                  "rotation_scale", "degenerate_directions", "covariance")
 
@@ -369,6 +456,8 @@ class Diagnostics:
                 v = {"passed": v.passed, "reasons": list(v.reasons)}
             elif name == "verification":
                 v = [dict(c.__dict__) for c in v]
+            elif name == "global_alignment":
+                v = None if v is None else v.to_dict()
             out[name] = conv(v)
         return out
 
@@ -404,6 +493,9 @@ class Result(Diagnostics):
         ``multi_scale_icp``) or ``small_gicp``.
     extras : dict
         Backend-specific facts (e.g. the library's own fitness), JSON-ready.
+    global_alignment : GlobalReport or None
+        How the initial pose was found when the registration started with a global alignment
+        (``init="global"`` or a search window); None otherwise.
     """
 
     converged: bool
@@ -415,6 +507,7 @@ class Result(Diagnostics):
     variant: str = ""
     backend: str = "native"
     extras: dict = field(default_factory=dict)
+    global_alignment: GlobalReport | None = None
 
     @property
     def ok(self) -> bool:

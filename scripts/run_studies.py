@@ -24,7 +24,19 @@ sys.path.insert(0, str(ROOT))
 from registration.io import write_atomic  # noqa: E402
 from registration.studies import load_study, run_study  # noqa: E402
 
-STUDIES = ("aces_2d", "pairs_3d", "sequences", "verification", "verification_thorough")
+STUDIES = ("aces_2d", "pairs_3d", "sequences", "verification", "verification_thorough", "global_2d", "global_3d")
+
+
+def _kept_rows(index: Path, run: list[str]) -> dict[str, str]:
+    """The index rows of the studies not run now (``--only`` a few of them keeps the others' rows)."""
+    if not index.is_file():
+        return {}
+    rows = {}
+    for line in index.read_text().splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if line.startswith("| ") and cells and cells[0] in STUDIES and cells[0] not in run:
+            rows[cells[0]] = line
+    return rows
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -41,6 +53,7 @@ def main(argv: list[str] | None = None) -> int:
              "Written by `scripts/run_studies.py` from the study files in `registration/resources/studies/` "
              f"({'full size' if args.limit is None else f'reduced: limit {args.limit}'}).", "",
              "| study | kind | runs | executed now | wall time (s) | report |", "|---|---|---:|---:|---:|---|"]
+    kept = _kept_rows(args.output / "README.md", args.only)
     for name in args.only:
         path = ROOT / "registration" / "resources" / "studies" / f"{name}.yaml"
         study = load_study(path)
@@ -52,6 +65,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{study.name}: {len(df)} runs ({df.attrs.get('executed', 0)} executed) in {dt:.1f} s -> {out}")
         index.append(f"| {study.name} | {study.kind} | {len(df)} | {df.attrs.get('executed', 0)} | {dt:.1f} | "
                      f"[summary]({study.name}/summary.md) |")
+    index += [kept[name] for name in STUDIES if name in kept]
     write_atomic(args.output / "README.md", "\n".join(index) + "\n")
     return 0
 

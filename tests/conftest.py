@@ -32,3 +32,28 @@ def room_2d(spacing: float = 0.02) -> np.ndarray:
             s = np.linspace(0.0, 1.0, n, endpoint=False)[:, None]
             pts.append(a + s * (b - a))
     return np.vstack(pts)
+
+
+def room_scan(T_world_sensor: np.ndarray, n_beams: int = 360, half=(4.0, 2.5), noise=0.003, seed=0,
+              pillar: bool = True) -> np.ndarray:
+    """A full-circle 2D laser scan of a box room ``[-a, a] x [-b, b]`` from a pose inside it, in the
+    sensor frame: exact ray casting, the first wall a beam meets. A pillar (the square
+    [1.5, 2.0] x [0.5, 1.0]) breaks the room's symmetry unless ``pillar=False``."""
+    from registration import lie
+
+    rng = np.random.default_rng(seed)
+    a, b = half
+    ang = np.linspace(-np.pi, np.pi, n_beams, endpoint=False)
+    R, o = T_world_sensor[:2, :2], T_world_sensor[:2, 2]
+    dirs = np.column_stack([np.cos(ang), np.sin(ang)]) @ R.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tx = np.where(dirs[:, 0] > 0, (a - o[0]) / dirs[:, 0], (-a - o[0]) / dirs[:, 0])
+        ty = np.where(dirs[:, 1] > 0, (b - o[1]) / dirs[:, 1], (-b - o[1]) / dirs[:, 1])
+        t = np.minimum(np.abs(tx), np.abs(ty))
+        if pillar:  # slab method
+            lo, hi = np.array([1.5, 0.5]), np.array([2.0, 1.0])
+            t1, t2 = (lo - o) / dirs, (hi - o) / dirs
+            tn, tf = np.nanmax(np.minimum(t1, t2), axis=1), np.nanmin(np.maximum(t1, t2), axis=1)
+            t = np.where((tn <= tf) & (tn > 0), np.minimum(t, tn), t)
+    t = t + rng.normal(0.0, noise, t.shape)
+    return lie.transform_points(lie.inverse(T_world_sensor), o + dirs * t[:, None])

@@ -388,3 +388,27 @@ def test_reduced_verification_study_reports_the_verdict(tmp_path):
     assert "## Verdict: false accepts and false rejects" in summary
     assert "| ours: gates + verification | all |" in summary
     assert (tmp_path / "plots" / "verification_roc.png").stat().st_size > 0
+
+
+def test_reduced_global_studies(tmp_path):
+    """The global-alignment studies at their smallest: every method runs, the global columns are
+    filled for our global methods, and the moved-source levels carry the moved truth."""
+    df = run_study(STUDIES / "global_2d.yaml", tmp_path / "g2", limit=1, workers=2, progress=False)
+    assert (df["status"] == "ok").all(), df[df["status"] != "ok"][["run_id", "error"]]
+    ours = df[df["method"].str.startswith("ours-correlative")]
+    assert len(ours) >= 2 and (ours["global_method"] == "correlative").all()
+    assert ours["global_time_s"].notna().all() and ours["global_unambiguous_passed"].notna().all()
+    local = df[df["method"] == "ours-local"]
+    assert (local["global_method"].fillna("") == "").all()
+
+
+@pytest.mark.slow
+def test_reduced_global_3d_study(tmp_path):
+    df = run_study(STUDIES / "global_3d.yaml", tmp_path, limit=1, workers=2, progress=False)
+    assert (df["status"] == "ok").all(), df[df["status"] != "ok"][["run_id", "error"]]
+    g = df[df["method"].isin(["ours-tls", "ours-ransac"])]
+    assert (g["global_method"].isin(["tls", "ransac"])).all()
+    # as scanned the source is not moved; any-rotation moves it (the initial error is then large)
+    rot = df[(df["level"] == "any-rotation") & (df["method"] == "ours-local")]
+    assert (rot["init_r_err_deg"] > 1.0).all()
+    assert "## Verdict: false accepts and false rejects" in (tmp_path / "summary.md").read_text()

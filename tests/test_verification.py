@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import room_scan
 
 import registration as reg
 from registration import lie
@@ -18,35 +19,6 @@ from registration.quality.verify import SIGNALS, Signal
 from registration.types import Cloud
 
 TESTS = Path(__file__).resolve().parent
-
-
-def room_scan(T_world_sensor: np.ndarray, n_beams: int = 360, half=(4.0, 2.5), noise=0.003, seed=0):
-    """A 2D laser scan (full circle) of a rectangular room from a pose inside it, in the sensor frame.
-
-    Exact ray casting: a beam from the sensor hits the first wall of the box ``[-a, a] x [-b, b]``.
-    A pillar (a small square) breaks the room's symmetry.
-    """
-    rng = np.random.default_rng(seed)
-    a, b = half
-    ang = np.linspace(-np.pi, np.pi, n_beams, endpoint=False)
-    R, o = T_world_sensor[:2, :2], T_world_sensor[:2, 2]
-    dirs = np.column_stack([np.cos(ang), np.sin(ang)]) @ R.T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        tx = np.where(dirs[:, 0] > 0, (a - o[0]) / dirs[:, 0], (-a - o[0]) / dirs[:, 0])
-        ty = np.where(dirs[:, 1] > 0, (b - o[1]) / dirs[:, 1], (-b - o[1]) / dirs[:, 1])
-    t = np.minimum(np.abs(tx), np.abs(ty))
-    # the pillar: the square [1.5, 2.0] x [0.5, 1.0] (slab method)
-    lo, hi = np.array([1.5, 0.5]), np.array([2.0, 1.0])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t1, t2 = (lo - o) / dirs, (hi - o) / dirs
-    tn = np.nanmax(np.minimum(t1, t2), axis=1)
-    tf = np.nanmin(np.maximum(t1, t2), axis=1)
-    hit = (tn <= tf) & (tn > 0)
-    t = np.where(hit, np.minimum(t, tn), t)
-    t = t + rng.normal(0.0, noise, t.shape)
-    pts_world = o + dirs * t[:, None]
-    Ti = lie.inverse(T_world_sensor)
-    return pts_world @ Ti[:2, :2].T + Ti[:2, 2]
 
 
 @pytest.fixture(scope="module")

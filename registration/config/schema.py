@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from ..backends import BACKENDS
+from ..globalreg.base import GLOBAL_METHODS
 from ..solvers import VARIANTS
 from ..weighting import KERNELS
 
@@ -21,10 +22,12 @@ if TYPE_CHECKING:
     VariantName = str
     KernelName = str
     BackendName = str
+    GlobalMethodName = str
 else:  # the registries' names, as Literals: pydantic lists them in its errors
     VariantName = Literal[VARIANTS.names()]
     KernelName = Literal[KERNELS.names()]
     BackendName = Literal[BACKENDS.names()]
+    GlobalMethodName = Literal[("auto", *GLOBAL_METHODS.names())]
 
 
 class _Strict(BaseModel):
@@ -105,6 +108,50 @@ class VerifyOptions(_Strict):
         10.0, gt=0, description="Thorough: restart perturbation (resolutions) ..."
     )
     restart_rotation_deg: float = Field(15.0, gt=0, le=180, description="... and degrees.")
+
+
+class GlobalOptions(_Strict):
+    """Global alignment (``init="global"``, or a search window about a guess): how hypotheses are
+    found, how many are refined, and when the answer is ambiguous.
+
+    The defaults come from the global-alignment studies (``registration/resources/studies/
+    global_2d.yaml``, ``global_3d.yaml``; figures in the README).
+    """
+
+    method: GlobalMethodName = Field(
+        "auto", description="Who proposes hypotheses: auto (correlative in 2D, tls in 3D) or a global method's name."
+    )
+    hypotheses: int = Field(5, ge=1, le=50, description="Hypotheses refined by ICP and verified, best first.")
+    min_relative_score: float = Field(
+        0.9, gt=0, le=1, description="Hypotheses scoring below this share of the best one's score are not refined ..."
+    )
+    retry_relative_score: float | None = Field(
+        0.6, gt=0, le=1,
+        description="... unless no refined one passes verification: then those down to this share are refined "
+                    "too (None: no second pass).",
+    )
+    ambiguity: float = Field(
+        0.8, gt=0, le=1,
+        description="Ambiguous when a distinct refined hypothesis whose verification signals pass reaches this "
+                    "share of the best's evidence (tight fitness minus the share in free space).",
+    )
+    separation: float = Field(
+        10.0, gt=0, description="Hypotheses farther apart than this (resolutions) ..."
+    )
+    separation_deg: float = Field(10.0, gt=0, le=180, description="... or this (degrees) are distinct.")
+    feature_points: int = Field(
+        3000, ge=100, le=200000,
+        description="3D: the feature voxel is chosen so the target keeps about this many points.",
+    )
+    feature_voxel: float | None = Field(None, gt=0, description="3D: a fixed feature voxel (m) instead.")
+    noise_bound: float = Field(
+        1.5, gt=0, description="3D: largest residual of a right feature match (feature voxels)."
+    )
+    ransac_iterations: int = Field(100000, ge=1, description="3D ransac: iteration cap ...")
+    ransac_confidence: float = Field(0.999, gt=0, lt=1, description="... and its confidence.")
+    resolution: float | None = Field(
+        None, gt=0, description="2D correlative: grid cell (m); None: the target's median point spacing."
+    )
 
 
 class ICPConfig(_Strict):
@@ -193,6 +240,7 @@ class ICPConfig(_Strict):
     )
     quality: QualityGates = Field(default_factory=QualityGates)
     verify: VerifyOptions = Field(default_factory=VerifyOptions)
+    global_alignment: GlobalOptions = Field(default_factory=GlobalOptions)
 
     @model_validator(mode="after")
     def _check(self) -> ICPConfig:

@@ -11,7 +11,7 @@ pose without registering.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -133,6 +133,30 @@ class ICP:
         if self.inspector is not None:
             self.inspector.on_result(result)
         return result
+
+    def register_prepared(self, pair: PreparedPair, source: Cloud, target: Cloud, init: np.ndarray) -> Result:
+        """Register a pair that ``prepare`` already prepared, from the initial pose ``init``.
+
+        The global alignment's refinements: several hypotheses on one pair, whose pyramid levels
+        are prepared once. ``source`` and ``target`` are the clouds ``prepare`` was given (the
+        thorough verification's swap registers them from scratch). The inspector, if any, is not
+        told of the result (the caller chooses which one is).
+
+        Parameters
+        ----------
+        pair : PreparedPair
+        source, target : Cloud
+        init : (d+1, d+1) array
+            Initial ``T_target_source`` between the clouds' own frames.
+
+        Returns
+        -------
+        Result
+        """
+        p = replace(pair, T_init=np.asarray(init, dtype=float), T_centred=pair.frame.centred(init))
+        outcome = self.backend.run(p.pyramid, p.T_centred, self.context(p.frame, None))
+        reruns = self._reruns(p, source, target, None, self.backend) if self.cfg.verify.mode == "thorough" else None
+        return self.result(p, outcome, reruns)
 
     def prepare(self, source: Cloud, target: Cloud, init: np.ndarray | None = None) -> PreparedPair:
         """Validate and prepare a pair exactly as ``register`` does before the backend runs.

@@ -44,6 +44,7 @@ Threads: the study's ``threads`` (default 1, one per worker process) goes to eve
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -298,12 +299,49 @@ def small_gicp_align(source: Cloud, target: Cloud, init: np.ndarray, opts: dict,
     return BaselineOutcome(T, int(res.iterations), bool(res.converged), extras)
 
 
+# ----------------------------------------------------------------------------- global peers
+def global_then_icp(source: Cloud, target: Cloud, init: np.ndarray, opts: dict, ctx: dict,
+                    method: str) -> BaselineOutcome:
+    """A peer's global registration (Open3D RANSAC / FGR on FPFH, KISS-Matcher) from no guess, then
+    Open3D's point-to-plane ICP from its pose: the pipeline a user of those libraries runs.
+
+    ``opts["global"]`` holds ``GlobalOptions`` (feature voxel, noise bound; the same as ours); the
+    other options are the ICP's (``open3d_icp``). ``init`` is ignored (a global method needs none).
+    """
+    import open3d as o3d
+
+    from ..config import resolve_config
+    from ..globalreg.base import GLOBAL_METHODS, SearchWindow
+
+    threads = int(ctx.get("threads", 1))
+    if o3d.utility.get_max_threads() != threads:
+        o3d.utility.set_max_threads(threads)
+    o3d.utility.random.seed(int(ctx.get("seed", 0)) % (2**31))  # RANSAC's samples: reproducible per run
+    m = GLOBAL_METHODS.get(method)
+    why = m.missing()
+    if why is not None:
+        raise RegistrationError(why)
+    t0 = time.perf_counter()
+    cfg = resolve_config(dim=source.dim, global_alignment=dict(opts.get("global") or {}))
+    out = m.run(source, target, SearchWindow.make(source.dim), cfg)
+    t_global = time.perf_counter() - t0
+    T0 = out.hypotheses[0].T if out.hypotheses else np.eye(source.dim + 1)
+    refined = open3d_icp(source, target, T0, {k: v for k, v in opts.items() if k != "global"}, ctx,
+                         "point_to_plane")
+    refined.extras.update(global_time_s=t_global, global_hypotheses=len(out.hypotheses),
+                          **{k: v for k, v in out.details.items() if isinstance(v, (int, float, str))})
+    return refined
+
+
 BASELINES = {
     "kiss_icp": kiss_icp_pair,
     "open3d_point_to_plane": lambda s, t, i, o, c: open3d_icp(s, t, i, o, c, "point_to_plane"),
     "open3d_point_to_point": lambda s, t, i, o, c: open3d_icp(s, t, i, o, c, "point_to_point"),
     "open3d_gicp": lambda s, t, i, o, c: open3d_icp(s, t, i, o, c, "gicp"),
     "small_gicp": small_gicp_align,
+    "open3d_ransac": lambda s, t, i, o, c: global_then_icp(s, t, i, o, c, "ransac"),
+    "open3d_fgr": lambda s, t, i, o, c: global_then_icp(s, t, i, o, c, "fgr"),
+    "kiss_matcher": lambda s, t, i, o, c: global_then_icp(s, t, i, o, c, "kiss_matcher"),
 }
 
 

@@ -146,7 +146,8 @@ def _relations(spec_json: str) -> list:
     spec = json.loads(spec_json)
     _, by_ts = _log(str(resolve_path(spec, "log")))
     max_dt = float(spec.get("max_dt", 5.0))
-    rels = [r for r in read_relations(resolve_path(spec, "relations")) if r.t2 - r.t1 <= max_dt]
+    min_dt = float(spec.get("min_dt", 0.0))
+    rels = [r for r in read_relations(resolve_path(spec, "relations")) if min_dt < r.t2 - r.t1 <= max_dt]
     rels = [r for r in rels if round(r.t1, 6) in by_ts and round(r.t2, 6) in by_ts]
     return rels[:: int(spec.get("every", 1))]
 

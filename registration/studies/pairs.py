@@ -18,6 +18,7 @@ and the peer libraries in ``registration.studies.baselines``.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import fnmatch
 import functools
 import json
@@ -28,6 +29,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .. import lie
 from ..config import resolve_config
 from ..evaluation import pose_error
 from ..icp.loop import ICP
@@ -54,7 +56,8 @@ __all__ = [
     "run_pairs",
 ]
 
-BOOL_COLUMNS = ("converged", "quality_passed", "own_quality_passed", "success", "gates_passed")
+BOOL_COLUMNS = ("converged", "quality_passed", "own_quality_passed", "success", "gates_passed", "global_ambiguous",
+                "global_unambiguous_passed")
 
 
 # ----------------------------------------------------------------------------- methods
@@ -123,7 +126,7 @@ def _run_spec(study: Study, ds: dict, pid: str, lv: Level, k: int, seed: int, rm
         "study": study.name,
         "dataset": ds,
         "pair": pid,
-        "level": {"name": lv.name, "translation": lv.translation, "rotation_deg": lv.rotation_deg},
+        "level": lv.as_dict(),
         "sample": k,
         "seed": seed,
         "method": rm,
@@ -165,7 +168,8 @@ def expand_runs(study: Study, limit: int | None = None) -> list[dict]:
         success = {**study.success, **(ds.get("success") or {})}
         for pi, pid in enumerate(ids):
             for li, lv in enumerate(dataset_levels(study, ds)):
-                for k in range(n_samples):
+                n_level = n_samples if lv.samples is None else min(n_samples, lv.samples)
+                for k in range(n_level):
                     seed = run_seed(study.seed, ds["name"], pid, lv.name, k)
                     for mi, rm in methods:
                         spec = _run_spec(study, ds, pid, lv, k, seed, copy.deepcopy(rm), success)
@@ -237,16 +241,32 @@ def base_row(spec: dict) -> dict:
         "inlier_rmse": float("nan"), "own_quality_passed": None, "own_condition_number": float("nan"),
         "own_n_degenerate": -1, "n_source": -1, "n_target": -1, "T_est": "", "extras": "{}",
         "gates_passed": None, "resolution": float("nan"), "o3d_fitness": float("nan"),
-        "o3d_inlier_rmse": float("nan"),
+        "o3d_inlier_rmse": float("nan"), "global_time_s": float("nan"), "global_margin": float("nan"),
+        "global_ambiguous": None, "global_hypotheses": -1, "global_method": "", "global_unambiguous_passed": None,
         **{f"check_{name}": float("nan") for name in SIGNALS.names()},
     }
 
 
 def initial_guess(spec: dict, pair) -> tuple[np.ndarray, np.ndarray]:
     """The run's perturbation ``D`` and initial guess ``T_nominal @ D`` (orthonormalised)."""
-    lv = spec["level"]
-    D = perturbation(pair.dim, Level(lv["name"], lv["translation"], lv["rotation_deg"]), spec["seed"])
+    D = perturbation(pair.dim, Level(**spec["level"]), spec["seed"])
+    if spec["level"].get("apply_to") == "source":
+        return D, orthonormalize(pair.T_nominal)
     return D, orthonormalize(pair.T_nominal @ D)
+
+
+def _moved_source(spec: dict, pair, D: np.ndarray):
+    """The pair with its source cloud moved by ``D^-1`` and the truth ``T D`` (``apply_to: source``)."""
+    if spec["level"].get("apply_to") != "source":
+        return pair
+    Dinv = lie.inverse(D)
+    d = pair.dim
+    src = pair.source
+    moved = src.with_(points=lie.transform_points(Dinv, src.points),
+                      normals=None if src.normals is None else src.normals @ Dinv[:d, :d].T,
+                      covariances=None if src.covariances is None else
+                      Dinv[:d, :d] @ src.covariances @ Dinv[:d, :d].T)
+    return dataclasses.replace(pair, source=moved, T_truth=pair.T_truth @ D)
 
 
 def _register(spec: dict, pair, D: np.ndarray, init: np.ndarray, row: dict) -> np.ndarray:
@@ -254,7 +274,7 @@ def _register(spec: dict, pair, D: np.ndarray, init: np.ndarray, row: dict) -> n
     m, ds = spec["method"], spec["dataset"]
     threads = int(spec.get("threads", 1))
     if "baseline" in m:
-        ctx = {"threads": threads, "voxel_size": ds.get("voxel_size"), "perturbation": D}
+        ctx = {"threads": threads, "voxel_size": ds.get("voxel_size"), "perturbation": D, "seed": spec["seed"]}
         t0 = time.perf_counter()
         out = run_baseline(m["baseline"], pair.source, pair.target, init, m.get("options") or {}, ctx)
         row["time_s"] = time.perf_counter() - t0
@@ -262,7 +282,21 @@ def _register(spec: dict, pair, D: np.ndarray, init: np.ndarray, row: dict) -> n
         return out.T
     cfg = our_config(m, threads)
     t0 = time.perf_counter()
-    res = ICP(cfg).register(pair.source, pair.target, init=init)
+    if m.get("init") == "global" or m.get("search"):
+        from ..globalreg.base import SearchWindow
+        from ..globalreg.pipeline import register_global
+
+        window = SearchWindow.make(pair.dim, None if m.get("init") == "global" else init, m.get("search"))
+        res = register_global(ICP(cfg), pair.source, pair.target, window)
+        g = res.global_alignment
+        assert g is not None
+        row.update(global_time_s=g.time_s, global_margin=float(g.margin), global_ambiguous=bool(g.ambiguous),
+                   global_hypotheses=len(g.candidates), global_method=g.method,
+                   # the verdict without the ambiguity test: what the ambiguity threshold is calibrated on
+                   global_unambiguous_passed=bool(res.converged) and not any(
+                       not r.startswith("ambiguous") for r in res.quality.reasons))
+    else:
+        res = ICP(cfg).register(pair.source, pair.target, init=init)
     row["time_s"] = time.perf_counter() - t0
     row.update(
         iterations=res.iterations, converged=bool(res.converged), stop_reason=res.stop_reason,
@@ -319,6 +353,7 @@ def execute_run(spec: dict) -> dict:
         row.update(status="error", error=f"loading: {type(exc).__name__}: {exc}".splitlines()[0])
         return row
     D, init = initial_guess(spec, pair)
+    pair = _moved_source(spec, pair, D)
     row["init_t_err"], row["init_r_err_deg"] = pose_error(init, pair.T_truth)
     row["n_source"], row["n_target"] = len(pair.source), len(pair.target)
     try:

@@ -155,6 +155,13 @@ class PerturbationLevel(_Strict):
 
     translation: float = Field(ge=0, description="Norm of every perturbation's translation (m).")
     rotation_deg: float = Field(ge=0, le=180, description="Rotation angle of every perturbation (degrees).")
+    spread: Literal["fixed", "uniform"] = Field(
+        "fixed", description="fixed magnitudes, or drawn uniformly up to them (translation over the disc/ball).")
+    axis: Literal["any", "vertical"] = Field(
+        "any", description="3D: a random rotation axis, or yaw only with a horizontal translation.")
+    apply_to: Literal["guess", "source"] = Field(
+        "guess", description="Perturb the initial guess, or move the source cloud (global methods ignore guesses).")
+    samples: int | None = Field(None, ge=1, description="Samples at this level (default: the study's).")
 
 
 class SuccessThresholds(_Strict):
@@ -183,6 +190,12 @@ class Method(_Strict):
     backend: str | None = Field(None, description="Our loop's backend (default native).")
     baseline: str | None = Field(None, description="A peer library: one of registration.studies.baselines.")
     options: dict[str, Any] | None = Field(None, description="Configuration options (ours) or the baseline's.")
+    init: Literal["guess", "global"] = Field(
+        "guess", description="Ours: start from the run's guess, or a global alignment (registration.align "
+                             "init='global').")
+    search: list[float] | None = Field(
+        None, min_length=2, max_length=2,
+        description="Ours: search a window (max translation m, max rotation deg) about the guess.")
     by_dataset: dict[str, MethodOverride | None] | None = Field(
         None, description="Per-dataset replacements, keyed by fnmatch patterns on the dataset name.")
     datasets: list[str] | None = Field(None, description="Run on the datasets matching these patterns only.")
@@ -247,6 +260,7 @@ class RelationsDataset(_PairDataset):
     log: str
     relations: str
     max_dt: float = Field(5.0, gt=0, description="Relations with t2 - t1 <= max_dt (s).")
+    min_dt: float = Field(0.0, ge=0, description="... and t2 - t1 > min_dt (s): loop closures.")
     every: int = Field(1, ge=1, description="Every every-th relation.")
     max_range: float = Field(50.0, gt=0, description="The scanner's no-return range (m).")
 

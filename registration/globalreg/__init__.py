@@ -1,0 +1,1 @@
+"""Global alignment: hypotheses for a pose with no usable initial guess."""
