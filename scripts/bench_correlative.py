@@ -9,7 +9,12 @@ the correlative answer comes before any ICP refinement), and the work, ``n_evalu
 the lattice size ``n_poses`` (what brute force would evaluate). Timing: ``time.perf_counter``,
 one warm-up search first; machines are noisy, so read the load average in the header.
 
-    python scripts/bench_correlative.py [--pairs 40] [--repeats 3] [--seed 0] [--max-points N] [--quiet]
+    python scripts/bench_correlative.py [--pairs 40] [--repeats 3] [--seed 0] [--max-points N] [--keep 0.75]
+                                        [--hypotheses 24] [--quiet]
+
+The defaults of ``--keep`` and ``--hypotheses`` are what ``align(..., search=...)`` asks of the
+search (``global_alignment.min_relative_score``, and ``hypotheses`` times the candidates the
+correlative method rescores by free space).
 """
 
 from __future__ import annotations
@@ -53,6 +58,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--offset", type=float, default=2.0, help="largest guess offset (m); any heading")
     ap.add_argument("--max-points", type=int, default=None, help="subsample the source (default: all points)")
     ap.add_argument("--quiet", action="store_true", help="no per-pair lines")
+    ap.add_argument("--keep", type=float, default=0.75,
+                    help="hypotheses down to this share of the best (global_alignment.min_relative_score)")
+    ap.add_argument("--hypotheses", type=int, default=24,
+                    help="at most this many (global_alignment.hypotheses x the candidates the method rescores)")
     args = ap.parse_args(argv)
 
     for key, value in environment():
@@ -60,7 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"search: +-{WINDOW_M} m, +-{math.degrees(WINDOW_RAD):.0f} deg, resolution {RESOLUTION} m, "
           f"max_points {args.max_points}; guess = relation x offset <= {args.offset} m, any heading, seed {args.seed}")
     pairs = _pairs(args.pairs, args.seed, args.offset)
-    kw = dict(max_translation=WINDOW_M, max_rotation=WINDOW_RAD, resolution=RESOLUTION, max_points=args.max_points)
+    kw = dict(max_translation=WINDOW_M, max_rotation=WINDOW_RAD, resolution=RESOLUTION, max_points=args.max_points,
+              keep=args.keep, max_hypotheses=args.hypotheses)
     _, tgt, src, _, guess = pairs[0]
     correlative_search(src, tgt, guess, **kw)  # warm-up: imports, first allocations
 

@@ -246,3 +246,20 @@ def test_corridor_is_not_a_confident_pose():
     res = reg.align(src, tgt, init=T, search=(2.0, 180.0))
     assert not res.quality.passed
     assert any("degenerate" in r or r.startswith("ambiguous") for r in res.quality.reasons), res.quality.reasons
+
+
+def test_no_hypothesis_is_an_honest_failed_result(monkeypatch):
+    """A method that proposes nothing (no feature matches, nothing in the window): the result is ICP
+    from the window's centre, and its verdict fails saying why."""
+    from registration.globalreg import pipeline
+    from registration.globalreg.base import GlobalAlignment
+
+    def nothing(pair, window, cfg):
+        return GlobalAlignment("correlative", (), window, 0.001, {"why": "no mutual feature matches"})
+
+    monkeypatch.setattr(pipeline, "propose", nothing)
+    T_s = lie.exp_se2([0.05, 0.02, 0.01])
+    res = reg.align(room_scan(T_s, seed=2), room_scan(np.eye(3), seed=1), init="global")
+    assert not res.quality.passed and res.global_alignment.chosen == -1
+    assert any("found no hypothesis: no mutual feature matches" in r for r in res.quality.reasons)
+    assert res.global_alignment.candidates == ()

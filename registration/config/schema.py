@@ -121,9 +121,9 @@ class GlobalOptions(_Strict):
     method: GlobalMethodName = Field(
         "auto", description="Who proposes hypotheses: auto (correlative in 2D, tls in 3D) or a global method's name."
     )
-    hypotheses: int = Field(5, ge=1, le=50, description="Hypotheses refined by ICP and verified, best first.")
+    hypotheses: int = Field(8, ge=1, le=50, description="Hypotheses refined by ICP and verified, best first.")
     min_relative_score: float = Field(
-        0.9, gt=0, le=1, description="Hypotheses scoring below this share of the best one's score are not refined ..."
+        0.75, gt=0, le=1, description="Hypotheses scoring below this share of the best one's score are not refined ..."
     )
     retry_relative_score: float | None = Field(
         0.6, gt=0, le=1,
@@ -139,6 +139,11 @@ class GlobalOptions(_Strict):
         10.0, gt=0, description="Hypotheses farther apart than this (resolutions) ..."
     )
     separation_deg: float = Field(10.0, gt=0, le=180, description="... or this (degrees) are distinct.")
+    ambiguity_separation: float = Field(
+        3.0, gt=0,
+        description="A refined alternative this far (resolutions) or separation_deg from the result is a rival "
+                    "for the ambiguity test.",
+    )
     feature_points: int = Field(
         3000, ge=100, le=200000,
         description="3D: the feature voxel is chosen so the target keeps about this many points.",

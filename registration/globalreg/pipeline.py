@@ -174,7 +174,7 @@ def register_global(icp: ICP, source: Cloud, target: Cloud, window: SearchWindow
     order = sorted(range(len(refined)), key=lambda i: (-evidence(refined[i]), i))
     best_i = order[0]
     best = refined[best_i]
-    metres = opts.separation * best.resolution if np.isfinite(best.resolution) else np.inf
+    metres = opts.ambiguity_separation * best.resolution if np.isfinite(best.resolution) else np.inf
     margin = float("nan")
     for i in order[1:]:
         other = refined[i]
