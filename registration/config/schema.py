@@ -139,6 +139,12 @@ class GlobalOptions(_Strict):
         10.0, gt=0, description="Hypotheses farther apart than this (resolutions) ..."
     )
     separation_deg: float = Field(10.0, gt=0, le=180, description="... or this (degrees) are distinct.")
+    slide_probes: float | None = Field(
+        None, ge=0,
+        description="Register again from the result shifted this far (resolutions) both ways along its weakest "
+                    "translation: a probe that settles elsewhere as well makes it ambiguous (0: off; None: 6 in "
+                    "2D, where the studies measured fewer false accepts, 0 in 3D, where they measured no gain).",
+    )
     ambiguity_separation: float = Field(
         3.0, gt=0,
         description="A refined alternative this far (resolutions) or separation_deg from the result is a rival "

@@ -23,7 +23,10 @@ from ..icp.loop import ICP, PreparedPair
 from ..types import Cloud, GlobalCandidate, GlobalReport, QualityVerdict, RegistrationError, Result
 from .base import GLOBAL_METHODS, GlobalAlignment, GlobalMethod, Hypothesis, SearchWindow
 
-__all__ = ["evidence", "method_for", "propose", "register_global"]
+__all__ = ["SLIDE_PROBES_2D", "evidence", "method_for", "propose", "register_global"]
+
+#: the 2D default of ``global_alignment.slide_probes`` (resolutions); 3D: none (see the schema)
+SLIDE_PROBES_2D = 6.0
 
 
 def method_for(opts: GlobalOptions, dim: int) -> GlobalMethod:
@@ -136,6 +139,30 @@ def _second_pass(icp: ICP, pair: PreparedPair, source: Cloud, target: Cloud, win
     return both, both.hypotheses, refined
 
 
+def _slide_probes(icp: ICP, pair: PreparedPair, source: Cloud, target: Cloud, best: Result) -> list[Result]:
+    """The registration again from the best pose shifted both ways along its least constrained
+    translation (the smallest eigenvector of the Hessian's translation block), by
+    ``slide_probes`` resolutions (default ``SLIDE_PROBES_2D`` in 2D, none in 3D).
+
+    A corridor that is not quite degenerate has several ICP minima along it, and the hypotheses
+    need not land in more than one: a probe that settles elsewhere with almost the same evidence
+    is a rival for the ambiguity test; one that comes back is not.
+    """
+    d = best.dim
+    probe = icp.cfg.global_alignment.slide_probes
+    distance = (SLIDE_PROBES_2D if d == 2 else 0.0) if probe is None else probe
+    if distance <= 0 or not np.isfinite(best.resolution):
+        return []
+    _, vecs = np.linalg.eigh(best.hessian[:d, :d])
+    step = distance * best.resolution * vecs[:, 0]
+    out = []
+    for sign in (1.0, -1.0):
+        shifted = np.array(best.T_target_source, dtype=float)
+        shifted[:d, d] += sign * step
+        out.append(icp.register_prepared(pair, source, target, shifted))
+    return out
+
+
 def register_global(icp: ICP, source: Cloud, target: Cloud, window: SearchWindow) -> Result:
     """Global alignment, the configured ICP from the best hypotheses, verification and ambiguity.
 
@@ -175,9 +202,10 @@ def register_global(icp: ICP, source: Cloud, target: Cloud, window: SearchWindow
     best_i = order[0]
     best = refined[best_i]
     metres = opts.ambiguity_separation * best.resolution if np.isfinite(best.resolution) else np.inf
+    probes = _slide_probes(icp, pair, source, target, best)
+    rivals = sorted([refined[i] for i in order[1:]] + probes, key=lambda r: -evidence(r))
     margin = float("nan")
-    for i in order[1:]:
-        other = refined[i]
+    for other in rivals:
         if _signals_pass(other) and _distinct(other.T_target_source, best.T_target_source, metres,
                                               opts.separation_deg):
             margin = min(1.0, evidence(other) / max(evidence(best), 1e-12))
