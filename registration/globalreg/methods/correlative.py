@@ -93,7 +93,7 @@ def _with_free_space(hyps: list[Hypothesis], source: Cloud, target: Cloud, origi
 
 GLOBAL_METHODS.register(GlobalMethod(
     name=NAME,
-    description="2D (ours): correlative scan matching, exhaustive multi-resolution branch and bound over "
+    description="ours: correlative scan matching, exhaustive multi-resolution branch and bound over "
                 "x, y, heading; several hypotheses",
     order=5,
     dims=(2,),

@@ -42,7 +42,7 @@ def run(source: Cloud, target: Cloud, window: SearchWindow, cfg: ICPConfig) -> M
 
 GLOBAL_METHODS.register(GlobalMethod(
     name=NAME,
-    description="3D: Open3D Fast Global Registration on mutual FPFH matches; one pose",
+    description="Open3D Fast Global Registration on mutual FPFH matches; one pose",
     order=30,
     dims=(3,),
     run=run,

@@ -55,7 +55,7 @@ def run(source: Cloud, target: Cloud, window: SearchWindow, cfg: ICPConfig) -> M
 
 GLOBAL_METHODS.register(GlobalMethod(
     name=NAME,
-    description="3D: KISS-Matcher (Faster-PFH, ROBIN pruning, GNC-TLS; optional package); one pose",
+    description="KISS-Matcher (Faster-PFH, ROBIN pruning, GNC-TLS; optional package); one pose",
     order=40,
     dims=(3,),
     run=run,

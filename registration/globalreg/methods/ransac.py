@@ -46,7 +46,7 @@ def run(source: Cloud, target: Cloud, window: SearchWindow, cfg: ICPConfig) -> M
 
 GLOBAL_METHODS.register(GlobalMethod(
     name=NAME,
-    description="3D: Open3D RANSAC on mutual FPFH matches (edge-length and distance checkers); one pose",
+    description="Open3D RANSAC on mutual FPFH matches (edge-length and distance checkers); one pose",
     order=20,
     dims=(3,),
     run=run,

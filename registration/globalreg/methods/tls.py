@@ -42,7 +42,7 @@ def run(source: Cloud, target: Cloud, window: SearchWindow, cfg: ICPConfig) -> M
 
 GLOBAL_METHODS.register(GlobalMethod(
     name=NAME,
-    description="3D (ours): mutual FPFH matches, maximum-clique inlier selection, GNC-TLS rotation and "
+    description="ours: mutual FPFH matches, maximum-clique inlier selection, GNC-TLS rotation and "
                 "TLS translation (TEASER++-style); several hypotheses",
     order=10,
     dims=(3,),
