@@ -216,15 +216,15 @@ def _parse_search(spec: str | None, is_global: bool) -> tuple[float, float] | No
     """``--search 3,180`` as (metres, degrees); exit 2 when malformed or combined with --init global."""
     if spec is None:
         return None
+    from .globalreg.base import parse_search
+    from .types import RegistrationError
+
     if is_global:
         _fail("--search needs a guess to centre on (--init x,y,yaw or a matrix); --init global searches everywhere")
     try:
-        t, r = (float(v) for v in spec.split(","))
-    except ValueError:
-        _fail(f"--search {spec!r}: expected max translation (m), max rotation (deg), e.g. 3,180")
-    if not (np.isfinite(t) and t > 0) or not (np.isfinite(r) and r >= 0):
-        _fail(f"--search {spec!r}: the translation must be > 0 m and the rotation >= 0 deg")
-    return t, r
+        return parse_search(spec)
+    except RegistrationError as exc:
+        _fail(f"--search {spec!r}: {exc} (e.g. 3,180)")
 
 
 def _align_inputs(source, target, variant, config, init, backend, voxel, max_distance, verify=None,

@@ -30,12 +30,16 @@ from scipy.spatial.transform import Rotation
 
 import registration as reg
 from registration import lie
+from registration.config.schema import GlobalOptions
 from registration.globalreg.base import GLOBAL_METHODS
 from registration.globalreg.features import auto_voxel
 from registration.io import load_cloud
+from registration.studies import baselines
 from registration.studies.datasets import bunny_conf_poses
+from registration.types import Cloud
 
 DATA = Path(reg.__file__).resolve().parent / "resources" / "data"
+THREADS = 2  # set from --threads in main
 BUNNY = dict(voxel_size=[0.01, 0.005, 0.002], max_correspondence_distance=0.01, kernel="huber",
              kernel_scale_min=0.0002, max_iterations=100, verify={"sensor_origin": "none"})
 
@@ -74,14 +78,9 @@ def cases(samples: int, rng: np.random.Generator):
 
 
 def open3d_icp(src, tgt, T0, gate):
-    import open3d as o3d
-
-    reg3 = o3d.pipelines.registration
-    s = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.array(src)))
-    t = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.array(tgt)))
-    t.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(10))
-    return np.asarray(reg3.registration_icp(s, t, gate, T0, reg3.TransformationEstimationPointToPlane(),
-                                            reg3.ICPConvergenceCriteria(max_iteration=50)).transformation)
+    """Open3D's point-to-plane ICP as the studies' baseline calls it (normals from 10 neighbours, 50 iterations)."""
+    opts = {"max_correspondence_distance": gate, "max_iterations": 50}
+    return baselines.open3d_icp(Cloud(src), Cloud(tgt), T0, opts, {"threads": THREADS}, "point_to_plane").T
 
 
 def open3d_pipeline(src, tgt, voxel, gate):
@@ -110,7 +109,6 @@ def open3d_pipeline(src, tgt, voxel, gate):
 def kiss_pipeline(src, tgt, voxel, gate):
     from registration.config import resolve_config
     from registration.globalreg.base import SearchWindow
-    from registration.types import Cloud
 
     t0 = time.perf_counter()
     out = GLOBAL_METHODS.get("kiss_matcher").run(Cloud(src), Cloud(tgt), SearchWindow.make(3),
@@ -134,13 +132,15 @@ def main() -> None:
     args = ap.parse_args()
     import open3d as o3d
 
+    global THREADS
+    THREADS = args.threads
     o3d.utility.set_max_threads(args.threads)
     o3d.utility.random.seed(args.seed)
     have_kiss = GLOBAL_METHODS.get("kiss_matcher").missing() is None
     rng = np.random.default_rng(args.seed)
     rows: dict[str, dict[str, list]] = {}
     for name, src, tgt, T, opts, gate, (t_ok, r_ok) in cases(args.samples, rng):
-        voxel = auto_voxel(tgt, 3000)
+        voxel = auto_voxel(tgt, GlobalOptions().feature_points)
         runs = {"ours-tls": (ours, (src, tgt, opts, "tls")), "ours-ransac": (ours, (src, tgt, opts, "ransac")),
                 "open3d": (open3d_pipeline, (src, tgt, voxel, gate))}
         if have_kiss:

@@ -9,7 +9,7 @@ the configured ICP and lets the verification decide between them.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -22,7 +22,8 @@ from ..types import Cloud, RegistrationError
 if TYPE_CHECKING:
     from ..config.schema import ICPConfig
 
-__all__ = ["GLOBAL_METHODS", "GlobalAlignment", "GlobalMethod", "Hypothesis", "MethodOutput", "SearchWindow"]
+__all__ = ["GLOBAL_METHODS", "GlobalAlignment", "GlobalMethod", "Hypothesis", "MethodOutput", "SearchWindow",
+           "parse_search"]
 
 
 @dataclass(frozen=True)
@@ -53,14 +54,7 @@ class SearchWindow:
             raise RegistrationError(f"the search window's centre must be a rigid {dim + 1}x{dim + 1} transform")
         if search is None:
             return SearchWindow(T)
-        try:
-            t, r = (float(v) for v in search)
-        except (TypeError, ValueError):
-            raise RegistrationError(f"search must be (max_translation m, max_rotation deg), got {search!r}") from None
-        if not (np.isfinite(t) and t > 0):
-            raise RegistrationError(f"search translation must be a positive number of metres, got {t}")
-        if not (np.isfinite(r) and r >= 0):
-            raise RegistrationError(f"search rotation must be >= 0 degrees, got {r}")
+        t, r = parse_search(search)
         return SearchWindow(T, t, min(r, 180.0))
 
     @property
@@ -87,6 +81,26 @@ class SearchWindow:
             return "the whole space"
         t = "any translation" if self.max_translation is None else f"±{self.max_translation:g} m"
         return f"{t} / ±{self.max_rotation_deg:g} deg about the guess"
+
+
+def parse_search(search: str | Iterable[object]) -> tuple[float, float]:
+    """``(max_translation m, max_rotation deg)`` from a pair of numbers (or a ``"3,180"`` string).
+
+    Raises
+    ------
+    RegistrationError
+        Unless it is two numbers, the translation finite and > 0, the rotation finite and >= 0.
+    """
+    parts = search.split(",") if isinstance(search, str) else search
+    try:
+        t, r = (float(v) for v in parts)  # type: ignore[arg-type]  # what float() refuses is caught
+    except (TypeError, ValueError):
+        raise RegistrationError(f"search must be (max_translation m, max_rotation deg), got {search!r}") from None
+    if not (np.isfinite(t) and t > 0):
+        raise RegistrationError(f"search translation must be a positive number of metres, got {t}")
+    if not (np.isfinite(r) and r >= 0):
+        raise RegistrationError(f"search rotation must be >= 0 degrees, got {r}")
+    return t, r
 
 
 def _rotation_only(R: np.ndarray) -> np.ndarray:

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.distance import cdist
 
+from ..solvers.point_to_point import kabsch_rotation, procrustes
 from ..types import RegistrationError
 
 __all__ = [
@@ -545,11 +546,8 @@ def _max_clique(adj: np.ndarray, deg: np.ndarray, core: np.ndarray, order: np.nd
 # ----------------------------------------------------------------------------- rotation
 def _kabsch(u: np.ndarray, v: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Rotation minimising sum_k w_k ||v_k - R u_k||^2 (no centring: the measurements are already
-    translation-free); Arun / Umeyama with the reflection fixed by det."""
-    H = (u * w[:, None]).T @ v
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-    return Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    translation-free)."""
+    return kabsch_rotation((u * w[:, None]).T @ v)
 
 
 def _gnc_tls(u: np.ndarray, v: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray]:
@@ -676,12 +674,6 @@ def tls_translation(residuals: np.ndarray, bound: float) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- registration
-def _rigid_lsq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ca, cb = a.mean(axis=0), b.mean(axis=0)
-    R = _kabsch(a - ca, b - cb, np.ones(a.shape[0]))
-    return _pose(R, cb - R @ ca)
-
-
 def _pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3] = R
@@ -726,7 +718,7 @@ def _polish(a: np.ndarray, b: np.ndarray, T: np.ndarray, noise_bound: float) -> 
     for _ in range(_POLISH_ITERATIONS):
         if inl.size < 3:
             break
-        T2 = _rigid_lsq(a[inl], b[inl])
+        T2 = procrustes(a[inl], b[inl], np.ones(inl.size))
         cost2, inl2 = _tls_cost(a, b, T2, noise_bound)
         if cost2 >= cost:
             break

@@ -14,7 +14,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ..types import RegistrationError
 from .base import MethodOutput
@@ -225,9 +224,9 @@ def auto_voxel(points: np.ndarray, n_points: int) -> float:
     v = feature_voxel(points, n_points)
     if _occupied(points, v) < 0.8 * len(points):
         return v  # the voxel merges points: it is coarser than the spacing already
-    idx = np.linspace(0, len(points) - 1, min(len(points), 4000)).astype(np.int64)
-    d, _ = cKDTree(points).query(points[idx], k=2)
-    return max(v, 1.5 * float(np.median(d[:, 1])))
+    from ..quality.verify.base import median_spacing  # not at import: the registry loads the methods early
+
+    return max(v, 1.5 * median_spacing(points))
 
 
 def pair_features(source: np.ndarray, target: np.ndarray, voxel: float | None, n_points: int) -> PairFeatures:

@@ -88,10 +88,6 @@ def _refinable(hyps: tuple[Hypothesis, ...], opts: GlobalOptions) -> int:
     return max(n, 1)
 
 
-def _verified(res: Result) -> bool:
-    return bool(res.converged and res.quality.passed)
-
-
 def _signals_pass(res: Result) -> bool:
     """Converged and no verification signal failed (the gates aside): a credible alternative."""
     return bool(res.converged and all(c.passed is not False for c in res.verification))
@@ -186,7 +182,7 @@ def register_global(icp: ICP, source: Cloud, target: Cloud, window: SearchWindow
     hyps = found.hypotheses
     refined = [icp.register_prepared(pair, source, target, h.T) for h in hyps[:_refinable(hyps, opts)]]
     retry = opts.retry_relative_score
-    if retry is not None and retry < opts.min_relative_score and hyps and not any(map(_verified, refined)):
+    if retry is not None and retry < opts.min_relative_score and hyps and not any(r.ok for r in refined):
         found, hyps, refined = _second_pass(icp, pair, source, target, window, found, refined)
     if not refined:
         res = icp.register_prepared(pair, source, target, window.center)
@@ -222,7 +218,7 @@ def register_global(icp: ICP, source: Cloud, target: Cloud, window: SearchWindow
     candidates = tuple(
         GlobalCandidate(h.T, h.score, refined[i].T_target_source if i < len(refined) else None,
                         evidence(refined[i]) if i < len(refined) else float("nan"),
-                        _verified(refined[i]) if i < len(refined) else None)
+                        refined[i].ok if i < len(refined) else None)
         for i, h in enumerate(hyps))
     report = GlobalReport(found.method, window.describe(), found.time_s, candidates, best_i, hyps[best_i].T,
                           margin, ambiguous, found.details)

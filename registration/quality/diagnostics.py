@@ -29,7 +29,7 @@ from .covariance import covariance_from_hessian
 from .degeneracy import Degeneracy, analyse_degeneracy
 from .gates import evaluate_gates
 from .verify import VerifyContext, combine, run_signals
-from .verify.base import sample_indices
+from .verify.base import median_spacing
 
 if TYPE_CHECKING:
     from ..backends.base import GaussNewtonSystem, LevelOutcome
@@ -38,7 +38,7 @@ if TYPE_CHECKING:
     from ..preprocess import CentredFrame
     from ..solvers import Solver
 
-__all__ = ["Rerun", "diagnose_level", "scene_resolution"]
+__all__ = ["Rerun", "diagnose_level", "scene_resolution", "sensor_origin"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -183,22 +183,27 @@ def scene_resolution(target: Cloud, level: Level, tree: Callable[[], KDTreeMatch
     """
     if level.voxel_size:
         return float(level.voxel_size)
-    n = len(target)
-    if n < 2:
+    if len(target) < 2:
         return 1.0
-    spacing = float(np.median(tree().neighbour_spacing(target.points[sample_indices(n)])))
+    spacing = median_spacing(target.points, tree())
     return spacing if spacing > 0.0 else 1.0
 
 
-def _sensor_origin(cfg: ICPConfig, frame: CentredFrame, d: int) -> np.ndarray | None:
-    """The target sensor's origin in the centred target frame (``verify.sensor_origin``), or None."""
+def sensor_origin(cfg: ICPConfig, d: int) -> np.ndarray | None:
+    """The target sensor's origin in the target's own frame (``verify.sensor_origin``), or None when unknown."""
     origin = cfg.verify.sensor_origin
     if origin == "none":
         return None
     o = np.zeros(d) if origin == "frame" else np.asarray(origin, dtype=float)
     if o.shape != (d,):
         raise RegistrationError(f"verify.sensor_origin must have {d} coordinates, got {len(o)}")
-    return o - frame.target_centroid
+    return o
+
+
+def _sensor_origin(cfg: ICPConfig, frame: CentredFrame, d: int) -> np.ndarray | None:
+    """The target sensor's origin in the centred target frame, or None."""
+    o = sensor_origin(cfg, d)
+    return None if o is None else o - frame.target_centroid
 
 
 def _verify_context(source: Cloud, target: Cloud, level: Level, T: np.ndarray, cfg: ICPConfig,

@@ -16,6 +16,16 @@ from .base import Pairs, Truncation, has_weak_direction, rotation_scales, solve_
 from .point_to_normal import normal_jacobian
 
 
+def kabsch_rotation(H: np.ndarray) -> np.ndarray:
+    """The rotation ``R`` maximising ``trace(R H)`` for a (3, 3) cross-covariance ``H = sum w p q^T``
+    (so that ``q ~ R p``): SVD with the reflection fixed by the determinant (Arun et al., PAMI 1987;
+    Umeyama, PAMI 1991)."""
+    U, _, Vt = np.linalg.svd(H)
+    D = np.eye(3)
+    D[2, 2] = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
+    return Vt.T @ D @ U.T
+
+
 def procrustes(src: np.ndarray, tgt: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Weighted rigid fit ``argmin sum w_i ||R src_i + t - tgt_i||^2``.
 
@@ -43,10 +53,7 @@ def procrustes(src: np.ndarray, tgt: np.ndarray, w: np.ndarray) -> np.ndarray:
         c, s = np.cos(th), np.sin(th)
         R = np.array([[c, -s], [s, c]])
     else:
-        U, _, Vt = np.linalg.svd(H)
-        D = np.eye(3)
-        D[2, 2] = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-        R = Vt.T @ D @ U.T
+        R = kabsch_rotation(H)
     T = np.eye(d + 1)
     T[:d, :d] = R
     T[:d, d] = qs - R @ ps

@@ -32,6 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from .. import lie
+
 __all__ = ["Level", "parse_levels", "perturbation", "run_seed"]
 
 
@@ -146,8 +148,7 @@ def perturbation(dim: int, level: Level, seed: int) -> np.ndarray:
         a = rng.uniform(-np.pi, np.pi)
         t = level.translation * np.array([np.cos(a), np.sin(a)])
         yaw = theta * (1.0 if rng.uniform() < 0.5 else -1.0)
-        c, s = np.cos(yaw), np.sin(yaw)
-        D[:2, :2] = [[c, -s], [s, c]]
+        D[:2, :2] = lie.from_xytheta(0.0, 0.0, yaw)[:2, :2]
     elif dim == 3:
         u = rng.normal(size=3)
         if level.axis == "vertical":
@@ -177,8 +178,7 @@ def _uniform(dim: int, level: Level, rng: np.random.Generator) -> np.ndarray:
     theta = np.radians(level.rotation_deg)
     if planar:
         yaw = rng.uniform(-theta, theta)
-        c, s = np.cos(yaw), np.sin(yaw)
-        D[:2, :2] = [[c, -s], [s, c]]
+        D[:2, :2] = lie.from_xytheta(0.0, 0.0, yaw)[:2, :2]
     elif level.rotation_deg >= 180.0:
         D[:3, :3] = Rotation.random(random_state=rng).as_matrix()
     else:

@@ -15,7 +15,6 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ... import lie
 from ...types import Cloud
@@ -30,10 +29,10 @@ CANDIDATES = 3
 
 
 def grid_resolution(target: np.ndarray) -> float:
-    """The target's median nearest-neighbour spacing (m), over an even sample of at most 4000 points."""
-    idx = np.linspace(0, len(target) - 1, min(len(target), 4000)).astype(np.int64)
-    d, _ = cKDTree(target).query(target[idx], k=2)
-    spacing = float(np.median(d[:, 1]))
+    """The target's median point spacing (m, ``quality.verify.base.median_spacing``); 5 cm when it is 0."""
+    from ...quality.verify.base import median_spacing  # not at import: the registry loads this module early
+
+    spacing = median_spacing(target)
     return spacing if spacing > 0 else 0.05
 
 
@@ -57,17 +56,12 @@ def run(source: Cloud, target: Cloud, window: SearchWindow, cfg: ICPConfig) -> M
     details = {"resolution": search.resolution, "angular_step_deg": float(np.degrees(search.angular_step)),
                "lattice_poses": int(search.n_poses), "evaluated": int(search.n_evaluated), "levels": search.levels}
     hyps = [Hypothesis(m.T, float(m.score)) for m in search.matches]
-    origin = _sensor_origin(cfg)
+    from ...quality.diagnostics import sensor_origin
+
+    origin = sensor_origin(cfg, 2)
     if origin is not None and hyps:
         hyps = _with_free_space(hyps, source, target, origin, res, cfg.verify.free_space_margin * res)
     return MethodOutput(tuple(hyps[:opts.hypotheses]), details)
-
-
-def _sensor_origin(cfg: ICPConfig) -> np.ndarray | None:
-    o = cfg.verify.sensor_origin
-    if o == "none":
-        return None
-    return np.zeros(2) if o == "frame" else np.asarray(o, dtype=float)[:2]
 
 
 def _with_free_space(hyps: list[Hypothesis], source: Cloud, target: Cloud, origin: np.ndarray, res: float,
@@ -81,11 +75,12 @@ def _with_free_space(hyps: list[Hypothesis], source: Cloud, target: Cloud, origi
     here the penalty is the verification's free-space test at the hypothesis, applied to the
     search's candidates (the search itself stays exhaustive for the likelihood).
     """
-    from ...quality.verify.signals.free_space import in_free_space
+    from ...quality.verify.signals.free_space import FreeSpaceImage
 
+    image = FreeSpaceImage(target, origin, res)  # the target's side once, for every candidate
     out = []
     for h in hyps:
-        counted = in_free_space(target, origin, lie.transform_points(h.T, source.points), res, margin)
+        counted = image.count(lie.transform_points(h.T, source.points), margin)
         share = counted[0] / len(source) if isinstance(counted, tuple) else 0.0
         out.append(Hypothesis(h.T, h.score - share))
     return sorted(out, key=lambda h: -h.score)

@@ -17,7 +17,8 @@ if TYPE_CHECKING:
     from ...config.schema import ICPConfig
     from ...correspondences.kdtree import KDTreeMatcher
 
-__all__ = ["SAMPLE", "SIGNALS", "Signal", "VerifyContext", "combine", "run_signals", "sample_indices"]
+__all__ = ["SAMPLE", "SIGNALS", "Signal", "VerifyContext", "combine", "median_spacing", "run_signals",
+           "sample_indices"]
 
 
 #: the verification's statistics (shares, medians) are taken over at most this many points
@@ -30,6 +31,20 @@ def sample_indices(n: int) -> np.ndarray:
     if n <= SAMPLE:
         return np.arange(n)
     return np.linspace(0, n - 1, SAMPLE).astype(np.int64)
+
+
+def median_spacing(points: np.ndarray, tree: KDTreeMatcher | None = None) -> float:
+    """The cloud's median point spacing (m): the median distance of up to ``SAMPLE`` of its points
+    (``sample_indices``: an even stride) to their nearest other point. ``tree`` indexes ``points``
+    (built here when not given); 0 for fewer than 2 points."""
+    n = len(points)
+    if n < 2:
+        return 0.0
+    if tree is None:
+        from ...correspondences.kdtree import KDTreeMatcher
+
+        tree = KDTreeMatcher(points)
+    return float(np.median(tree.neighbour_spacing(points[sample_indices(n)])))
 
 
 @dataclass(frozen=True, eq=False)

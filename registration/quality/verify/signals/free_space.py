@@ -64,9 +64,9 @@ def _nearest_around(zbuf: np.ndarray, ia: np.ndarray, ie: np.ndarray, n_az: int,
     return best
 
 
-def in_free_space(target, origin: np.ndarray, query: np.ndarray, resolution: float,
-                  margin: float) -> tuple[int, int] | str:
-    """How many ``query`` points (the aligned source) lie in the free space the target observed.
+class FreeSpaceImage:
+    """The target's nearest return per polar (2D) / spherical (3D) cell, seen from its sensor origin:
+    built once, queried for any number of poses (``count``).
 
     Parameters
     ----------
@@ -74,40 +74,52 @@ def in_free_space(target, origin: np.ndarray, query: np.ndarray, resolution: flo
         The scan whose free space is tested (its beam spacing, when it has one, sets the cells).
     origin : (d,) array
         Its sensor origin, in its frame.
-    query : (N, d) array
-        The points tested, in the target's frame.
-    resolution, margin : float
-        The scene's resolution (m) and the margin (m) in front of a return.
-
-    Returns
-    -------
-    (n_in_free_space, n_tested) or str
-        The counts, or why the test cannot run.
+    resolution : float
+        The scene's resolution (m).
     """
-    tr, taz, tel = _polar(target.points, origin)
-    keep = tr > 1e-9
-    tr, taz = tr[keep], taz[keep]
-    tel = None if tel is None else tel[keep]
-    if tr.size < 10:
-        return f"the target has {tr.size} points away from its sensor origin"
-    step = _angular_step(target, tr, resolution)
-    n_az = max(int(math.ceil(2 * math.pi / step)), 3)
-    # rows only over the elevations the target covers (a spinning LiDAR sees ~30 deg of them)
-    el0 = 0.0 if tel is None else float(tel.min())
-    n_el = 1 if tel is None else int(math.floor((float(tel.max()) - el0) / step)) + 1
-    zbuf = np.full(n_az * n_el, np.inf)
-    ia, ie = _cells(taz, tel, step, n_az, el0)
-    np.minimum.at(zbuf, ie * n_az + ia, tr)
-    sr, saz, sel_ = _polar(query, origin)
-    qa, qe = _cells(saz, sel_, step, n_az, el0)
-    inside = (qe >= 0) & (qe < n_el)
-    own = np.where(inside, zbuf[np.clip(qe, 0, n_el - 1) * n_az + qa], np.inf)
-    seen = np.isfinite(own)  # the point's own cell has a return
-    n_seen = int(seen.sum())
-    if n_seen < max(10, int(0.05 * len(sr))):
-        return f"only {n_seen} aligned source points fall where the target has returns"
-    near = _nearest_around(zbuf, qa[seen], qe[seen], n_az, n_el)
-    return int((sr[seen] < near - margin).sum()), n_seen
+
+    def __init__(self, target, origin: np.ndarray, resolution: float) -> None:
+        self.origin = origin
+        tr, taz, tel = _polar(target.points, origin)
+        keep = tr > 1e-9
+        tr, taz = tr[keep], taz[keep]
+        tel = None if tel is None else tel[keep]
+        self.why = f"the target has {tr.size} points away from its sensor origin" if tr.size < 10 else None
+        if self.why is not None:
+            return
+        self.step = _angular_step(target, tr, resolution)
+        self.n_az = max(int(math.ceil(2 * math.pi / self.step)), 3)
+        # rows only over the elevations the target covers (a spinning LiDAR sees ~30 deg of them)
+        self.el0 = 0.0 if tel is None else float(tel.min())
+        self.n_el = 1 if tel is None else int(math.floor((float(tel.max()) - self.el0) / self.step)) + 1
+        self.zbuf = np.full(self.n_az * self.n_el, np.inf)
+        ia, ie = _cells(taz, tel, self.step, self.n_az, self.el0)
+        np.minimum.at(self.zbuf, ie * self.n_az + ia, tr)
+
+    def count(self, query: np.ndarray, margin: float) -> tuple[int, int] | str:
+        """How many ``query`` points (in the target's frame) lie more than ``margin`` (m) in front of
+        a return: ``(n_in_free_space, n_tested)``, or why the test cannot run."""
+        if self.why is not None:
+            return self.why
+        n_az, n_el = self.n_az, self.n_el
+        sr, saz, sel_ = _polar(query, self.origin)
+        qa, qe = _cells(saz, sel_, self.step, n_az, self.el0)
+        inside = (qe >= 0) & (qe < n_el)
+        own = np.where(inside, self.zbuf[np.clip(qe, 0, n_el - 1) * n_az + qa], np.inf)
+        seen = np.isfinite(own)  # the point's own cell has a return
+        n_seen = int(seen.sum())
+        if n_seen < max(10, int(0.05 * len(sr))):
+            return f"only {n_seen} aligned source points fall where the target has returns"
+        near = _nearest_around(self.zbuf, qa[seen], qe[seen], n_az, n_el)
+        return int((sr[seen] < near - margin).sum()), n_seen
+
+
+def in_free_space(target, origin: np.ndarray, query: np.ndarray, resolution: float,
+                  margin: float) -> tuple[int, int] | str:
+    """How many ``query`` points (the aligned source, (N, d), target frame) lie more than ``margin``
+    (m) in the free space the target observed: ``FreeSpaceImage(target, origin, resolution)`` built
+    for this one query, then its ``count``."""
+    return FreeSpaceImage(target, origin, resolution).count(query, margin)
 
 
 def measure(ctx: VerifyContext) -> Check:
