@@ -206,4 +206,31 @@ def _inputs(source: np.ndarray | Cloud, target: np.ndarray | Cloud, variant: str
         choice = choose_variant(src, tgt)
         variant = choice.variant
         overrides = {**choice.overrides, **overrides}
-    return src, tgt, resolve_config(variant=variant, config=config, dim=src.dim, **overrides)
+    cfg = resolve_config(variant=variant, config=config, dim=src.dim, **overrides)
+    return src, tgt, scene_tolerances(cfg, tgt)
+
+
+SCENE_TOLERANCE_FRACTION = 1.0 / 500.0
+"""Largest step tolerance relative to the target's RMS radius (see :func:`scene_tolerances`)."""
+
+
+def scene_tolerances(cfg: ICPConfig, target: Cloud) -> ICPConfig:
+    """``cfg`` with its translation tolerance capped at :data:`SCENE_TOLERANCE_FRACTION` of the
+    target's RMS radius about its centroid.
+
+    ``translation_tolerance`` is in metres (1e-4 by default): on a cloud in millimetres or a
+    nanometre-scale scan, a whole ICP step is below it and the loop would stop at the initial
+    guess and call that converged. Scenes with an RMS radius above 0.05 m keep the configured
+    value unchanged.
+    """
+    p = target.points
+    with np.errstate(all="ignore"):
+        good = np.isfinite(p).all(axis=1)
+        q = p[good]
+        if len(q) < 2:
+            return cfg
+        radius = float(np.sqrt(np.mean(np.sum((q - q.mean(axis=0)) ** 2, axis=1))))
+    cap = radius * SCENE_TOLERANCE_FRACTION
+    if not np.isfinite(cap) or cap <= 0.0 or cfg.translation_tolerance <= cap:
+        return cfg
+    return cfg.model_copy(update={"translation_tolerance": cap})

@@ -7,7 +7,9 @@ or unreadable input; 3 did not converge; 4 converged but a quality gate or a ver
 
 from __future__ import annotations
 
+import io
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -32,8 +34,30 @@ app = typer.Typer(
     no_args_is_help=True,
     help="Rigid scan registration (ICP and its variants) for 2D laser scans and 3D clouds. " + EXIT_HELP,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # plain help: options with their metavars, no "<bool>" type column
 )
 
+
+
+def _version(value: bool) -> None:
+    if value:
+        from . import __version__
+
+        typer.echo(f"registration {__version__}")
+        raise typer.Exit(EXIT_OK)
+
+
+@app.callback()
+def _main_options(
+    version: Annotated[bool, typer.Option("--version", metavar="", callback=_version, is_eager=True,
+                                          help="Print the version and exit.")] = False,
+) -> None:
+    """Rigid scan registration (ICP and its variants) for 2D laser scans and 3D clouds."""
+    import warnings
+
+    # numpy's floating-point RuntimeWarnings (overflow, 0/0 on a degenerate input) would print
+    # before the one-line error or result: every such case is checked and reported by name instead
+    warnings.filterwarnings("ignore", category=RuntimeWarning)
 
 
 def _global_names() -> tuple[str, ...]:
@@ -47,22 +71,50 @@ def _fail(msg: str, code: int = EXIT_USAGE) -> None:
     raise typer.Exit(code)
 
 
+def _angle(tok: str) -> float:
+    """An angle in degrees, or radians with a ``rad`` suffix (``90``, ``90deg``, ``1.5708rad``)."""
+    t = tok.strip().lower()
+    if t.endswith("rad"):
+        return float(t[:-3])
+    return float(np.radians(float(t[:-3] if t.endswith("deg") else t)))
+
+
 def _parse_init(spec: str | None, dim: int) -> np.ndarray | None:
+    """``--init``: a matrix file, or ``x,y,yaw`` / ``x,y,z,roll,pitch,yaw`` in metres and degrees.
+
+    Angles are degrees, as every printed pose is (a ``rad`` suffix gives radians), so a pose copied
+    from a summary line back into ``--init`` means the same pose.
+    """
     from . import lie
 
     if spec is None:
         return None
     p = Path(spec)
-    if p.is_file():
+    if p.exists():
+        from .io.limits import check_regular_file
+        from .types import RegistrationError
+
         try:
-            T = np.loadtxt(p, ndmin=2)
+            check_regular_file(p, spec)
+            text = p.read_text(errors="replace") if p.stat().st_size <= 1_000_000 else ""
+        except (RegistrationError, OSError) as exc:
+            _fail(f"--init {exc}")
+        if not text.strip():
+            _fail(f"--init {spec}: empty or too large for a {dim + 1}x{dim + 1} matrix file")
+        try:
+            with np.errstate(all="ignore"):
+                T = np.loadtxt(io.StringIO(text), ndmin=2)
         except ValueError as exc:
-            _fail(f"{spec}: not a numeric matrix ({exc})")
+            _fail(f"--init {spec}: not a numeric matrix ({' '.join(str(exc).split())})")
     else:
         try:
-            v = [float(x) for x in spec.split(",")]
+            parts = spec.split(",")
+            n_lin = 2 if dim == 2 else 3
+            v = [float(x) for x in parts[:n_lin]] + [_angle(x) for x in parts[n_lin:]]
         except ValueError:
-            _fail(f"--init {spec!r}: neither a matrix file nor x,y,yaw / x,y,z,roll,pitch,yaw")
+            _fail(f"--init {spec!r}: neither a matrix file nor x,y,yaw / x,y,z,roll,pitch,yaw (m, deg)")
+        if not np.all(np.isfinite(v)):
+            _fail(f"--init {spec!r}: values must be finite")
         if dim == 2 and len(v) == 3:
             T = lie.from_xytheta(*v)
         elif dim == 3 and len(v) == 6:
@@ -72,10 +124,31 @@ def _parse_init(spec: str | None, dim: int) -> np.ndarray | None:
             T[:3, :3] = Rotation.from_euler("xyz", v[3:]).as_matrix()
             T[:3, 3] = v[:3]
         else:
-            _fail(f"--init {spec!r}: expected {'x,y,yaw' if dim == 2 else 'x,y,z,roll,pitch,yaw'}")
-    if T.shape != (dim + 1, dim + 1) or not lie.is_rigid(T):
+            _fail(f"--init {spec!r}: expected {'x,y,yaw' if dim == 2 else 'x,y,z,roll,pitch,yaw'} (m, deg)")
+    if T.shape != (dim + 1, dim + 1) or not np.all(np.isfinite(T)) or not lie.is_rigid(T):
         _fail(f"--init {spec}: not a rigid {dim + 1}x{dim + 1} transform")
     return T
+
+
+def pose_text(T: np.ndarray) -> str:
+    """A pose as the summary prints it (m, deg); ``--init`` reads the same numbers back."""
+    from scipy.spatial.transform import Rotation
+
+    if T.shape == (3, 3):
+        return f"x={T[0, 2]:.4f} m  y={T[1, 2]:.4f} m  yaw={np.degrees(np.arctan2(T[1, 0], T[0, 0])):.4f} deg"
+    rpy = np.degrees(Rotation.from_matrix(T[:3, :3]).as_euler("xyz"))
+    return (f"x={T[0, 3]:.4f} y={T[1, 3]:.4f} z={T[2, 3]:.4f} m  roll={rpy[0]:.3f} pitch={rpy[1]:.3f} "
+            f"yaw={rpy[2]:.3f} deg")
+
+
+def init_arg(T: np.ndarray) -> str:
+    """The ``--init`` argument for a pose (m, deg)."""
+    from scipy.spatial.transform import Rotation
+
+    if T.shape == (3, 3):
+        return f"{T[0, 2]:.6g},{T[1, 2]:.6g},{np.degrees(np.arctan2(T[1, 0], T[0, 0])):.6g}"
+    rpy = np.degrees(Rotation.from_matrix(T[:3, :3]).as_euler("xyz"))
+    return ",".join(f"{v:.6g}" for v in (*T[:3, 3], *rpy))
 
 
 def _flag_overrides(max_distance=None, backend=None, voxel=None, verify=None) -> dict:
@@ -105,23 +178,15 @@ def _exit_code(result) -> int:
 
 
 def _summary(result) -> str:
-    from scipy.spatial.transform import Rotation
-
     T = result.T_target_source
-    d = result.dim
-    if d == 2:
-        pose = f"x={T[0, 2]:.4f} m  y={T[1, 2]:.4f} m  yaw={np.degrees(np.arctan2(T[1, 0], T[0, 0])):.4f} deg"
-    else:
-        rpy = np.degrees(Rotation.from_matrix(T[:3, :3]).as_euler("xyz"))
-        pose = (f"x={T[0, 3]:.4f} y={T[1, 3]:.4f} z={T[2, 3]:.4f} m  roll={rpy[0]:.3f} pitch={rpy[1]:.3f} "
-                f"yaw={rpy[2]:.3f} deg")
+    pose = pose_text(T)
     lines = [
         f"pose T_target_source: {pose}",
         "matrix:\n" + np.array2string(T, precision=6, suppress_small=True),
         f"variant: {result.variant}   converged: {result.converged} ({result.stop_reason})   "
         f"iterations: {result.iterations}",
         f"inliers: {result.n_inliers}/{result.n_source}   fitness: {result.fitness:.3f}   "
-        f"inlier RMSE: {result.inlier_rmse:.4g}",
+        f"inlier RMSE: {result.inlier_rmse:.4g} m",
         f"Hessian eigenvalues: {np.array2string(result.eigenvalues, precision=4)}   "
         f"condition (scaled): {result.condition_number:.3g}",
     ]
@@ -156,42 +221,93 @@ def _check_line(c) -> str:
     return f"{c.name} {c.value:.3g} ({'ok' if c.passed else 'FAIL'})"
 
 
+def _choice(flag: str, names):
+    """A typer ``parser`` that accepts one of ``names`` (a usage error listing them otherwise)."""
+    allowed = tuple(names)
+
+    def parse(value: str) -> str:
+        if value not in allowed:
+            raise typer.BadParameter(f"{value!r} is not one of {', '.join(allowed)}")
+        return value
+
+    return parse
+
+
+MAX_POINTS_HELP = ("Refuse input files of more points than this (and files larger than it implies, stored or "
+                   "decompressed); default $REGISTRATION_MAX_POINTS or 30,000,000.")
+
+
 @app.command()
 def align(
-    source: Annotated[str, typer.Argument(help="Source file (moved onto the target); log.clf.bz2#N for a scan.")],
-    target: Annotated[str, typer.Argument(help="Target file.")],
-    variant: Annotated[str | None, typer.Option(help=" | ".join((*VARIANTS.names(), "auto")))] = None,
-    config: Annotated[str | None, typer.Option(help="YAML preset: a path, or a bundled name ("
+    source: Annotated[str, typer.Argument(metavar="SOURCE", help="Source file (moved onto the target); "
+                                          "log.clf.bz2#N for a scan.")],
+    target: Annotated[str, typer.Argument(metavar="TARGET", help="Target file.")],
+    variant: Annotated[str | None, typer.Option(metavar="NAME",
+                                                parser=_choice("--variant", (*VARIANTS.names(), "auto")),
+                                                help=" | ".join((*VARIANTS.names(), "auto")))] = None,
+    config: Annotated[str | None, typer.Option(metavar="PRESET", help="YAML preset: a path, or a bundled name ("
                                                     + ", ".join(resources.presets()) + ").")] = None,
-    init: Annotated[str | None, typer.Option(help="Initial T_target_source: matrix file, x,y,yaw or "
-                                                  "x,y,z,roll,pitch,yaw (m, rad), or 'global' (no guess: "
-                                                  "global alignment, then ICP and verification).")] = None,
-    search: Annotated[str | None, typer.Option(help="Search a window about --init instead of trusting it: "
-                                                    "max translation (m), max rotation (deg), e.g. 3,180.")] = None,
-    global_method: Annotated[str | None, typer.Option(help="Global method for --init global / --search: auto | "
+    init: Annotated[str | None, typer.Option(metavar="GUESS", help="Initial T_target_source: a matrix file, "
+                                             "x,y,yaw or x,y,z,roll,pitch,yaw in m and DEGREES (as the summary "
+                                             "prints poses; suffix an angle with 'rad' for radians), or 'global' "
+                                             "(no guess: global alignment, then ICP and verification). Default: "
+                                             "the log's odometry for two scans of one CARMEN log, else the "
+                                             "identity.")] = None,
+    search: Annotated[str | None, typer.Option(metavar="M,DEG", help="Search a window about --init instead of "
+                                               "trusting it: max translation (m), max rotation (deg), e.g. 3,180.")
+                      ] = None,
+    global_method: Annotated[str | None, typer.Option(metavar="NAME",
+                                                      parser=_choice("--global-method", ("auto", *_global_names())),
+                                                      help="Global method for --init global / --search: auto | "
                                                            + " | ".join(_global_names()) + ".")] = None,
-    backend: Annotated[str | None, typer.Option(help=" | ".join(BACKENDS.names()))] = None,
-    voxel: Annotated[str | None, typer.Option(help="Voxel size (m), or a coarse-to-fine list: 1.0,0.5,0.25")] = None,
-    max_distance: Annotated[float | None, typer.Option(help="Correspondence distance gate (m).")] = None,
-    output: Annotated[Path | None, typer.Option(help="Write every Result field + config as JSON.")] = None,
-    save_aligned: Annotated[Path | None, typer.Option(help="Write the source transformed into the target "
-                                                           "frame (.npy, .xyz/.txt/.csv, .pcd, .ply).")] = None,
-    as_json: Annotated[bool, typer.Option("--json", help="Machine-readable summary on stdout.")] = False,
-    quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing; use the exit code.")] = False,
-    rerun: Annotated[Path | None, typer.Option(help="Save a Rerun recording (.rrd) of every iteration.")] = None,
-    rerun_spawn: Annotated[bool, typer.Option("--rerun-spawn", help="Open the Rerun viewer live.")] = False,
-    plot: Annotated[Path | None, typer.Option(help="Save a PNG: before/after overlay and convergence.")] = None,
-    verify: Annotated[str | None, typer.Option(help="Verification: off | cheap (default: free space, residuals, "
+    backend: Annotated[str | None, typer.Option(metavar="NAME", parser=_choice("--backend", BACKENDS.names()),
+                                                help=" | ".join(BACKENDS.names()))] = None,
+    voxel: Annotated[str | None, typer.Option(metavar="M[,M...]", help="Voxel size (m), or a coarse-to-fine list: "
+                                              "1.0,0.5,0.25")] = None,
+    max_distance: Annotated[float | None, typer.Option(metavar="M", help="Correspondence distance gate (m).")] = None,
+    max_points: Annotated[int | None, typer.Option(metavar="N", min=1, help=MAX_POINTS_HELP)] = None,
+    output: Annotated[Path | None, typer.Option(metavar="FILE.json", help="Write every Result field + config as "
+                                                "JSON.")] = None,
+    save_aligned: Annotated[Path | None, typer.Option(metavar="FILE", help="Write the source's valid points, with "
+                                                      "their attributes, transformed into the target frame (.npy, "
+                                                      ".xyz/.txt/.csv, .pcd, .ply, .bin).")] = None,
+    as_json: Annotated[bool, typer.Option("--json", metavar="", help="Machine-readable result on stdout, and "
+                                          "nothing else there.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", metavar="", help="Print nothing but errors (with --json: "
+                                        "the JSON only); use the exit code.")] = False,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", metavar="", help="Also print, on stderr, what was "
+                                          "parsed: the initial guess (m, deg) and where it came from, the "
+                                          "variant, backend and tolerances.")] = False,
+    rerun: Annotated[Path | None, typer.Option(metavar="FILE.rrd", help="Save a Rerun recording (.rrd) of every "
+                                               "iteration.")] = None,
+    rerun_spawn: Annotated[bool, typer.Option("--rerun-spawn", metavar="", help="Open the Rerun viewer live "
+                                              "(needs a display).")] = False,
+    plot: Annotated[Path | None, typer.Option(metavar="FILE.png", help="Save a PNG: before/after overlay and "
+                                              "convergence.")] = None,
+    verify: Annotated[str | None, typer.Option(metavar="MODE", parser=_choice("--verify", ("off", "cheap", "thorough")),
+                                               help="Verification: off | cheap (default: free space, residuals, "
                                                     "overlap) | thorough (+ swap and restarts).")] = None,
 ) -> None:
     """Register SOURCE onto TARGET and print the pose and its quality report."""
     from .api import align as do_align
+    from .io.limits import max_points_limit
     from .types import RegistrationError
 
     is_global = init is not None and init.strip().lower() == "global"
     window = _parse_search(search, is_global)
-    src, tgt, T0, cfg, choice, warnings = _align_inputs(source, target, variant, config, None if is_global else init,
-                                                         backend, voxel, max_distance, verify, global_method)
+    outputs = {"--output": output, "--save-aligned": save_aligned, "--plot": plot, "--rerun": rerun}
+    _check_outputs(outputs, (source, target))  # before any work: a bad path fails at once, not after the run
+    if rerun_spawn:
+        _check_display()
+    with max_points_limit(max_points):
+        src, tgt, T0, cfg, choice, warnings = _align_inputs(source, target, variant, config,
+                                                             None if is_global else init, backend, voxel,
+                                                             max_distance, verify, global_method)
+    init_note = None
+    if T0 is None and not is_global:
+        T0, init_note = _odometry_init(source, target)
+    if verbose and not quiet:
+        _describe_inputs(cfg, T0, init, init_note, is_global, window)
     insp = _inspector(rerun, rerun_spawn)
     try:
         result = do_align(src, tgt, init="global" if is_global else T0, search=window, config=cfg, inspector=insp)
@@ -200,16 +316,101 @@ def align(
     finally:
         if insp is not None:
             insp.close()
+    notes = [] if init_note is None else [f"note: {init_note}"]
     if plot is not None:
         from .viz.plots import plot_result
 
         plot_result(result, src, tgt, path=plot, init=T0)
-    if not quiet:  # only once the run has gone through: an error stays a single line
-        for w in warnings:
-            typer.echo(w, err=True)
     if save_aligned is not None:
-        _save_aligned(save_aligned, result, src)
-    _report(result, _payload(result, cfg, T0, choice), output, as_json, quiet)
+        notes += _save_aligned(save_aligned, result, src)
+    if not quiet:  # only once the run has gone through: an error stays a single line
+        for w in (*warnings, *([] if as_json else notes)):
+            typer.echo(w, err=True)
+    payload = _payload(result, cfg, T0, choice)
+    if init_note is not None:
+        payload["init_source"] = init_note
+    _report(result, payload, output, as_json, quiet)
+
+
+def _check_outputs(outputs: dict[str, Path | None], inputs: tuple[str, ...]) -> None:
+    """Exit 2 before the registration when an output cannot be written or would overwrite an input.
+
+    Checks that each output is not a directory, that its folder exists (or can be made under an
+    existing, writable folder) and is writable, that no two outputs are the same file, and that
+    none is one of the input files (``--output`` equal to the source would replace the cloud with
+    JSON).
+    """
+    seen: dict[str, str] = {}
+    in_files = []
+    for spec in inputs:
+        path = spec if os.path.lexists(spec) else spec.rsplit("#", 1)[0]
+        try:
+            in_files.append(Path(path).resolve())
+        except OSError:
+            pass
+    for flag, out in outputs.items():
+        if out is not None:
+            _check_output(flag, out, in_files, seen)
+
+
+def _check_output(flag: str, out: Path, in_files: list[Path], seen: dict[str, str]) -> None:
+    """One output of :func:`_check_outputs`."""
+    try:
+        res = out.resolve()
+    except OSError as exc:
+        _fail(f"{flag} {out}: {exc.strerror or exc}")
+    if res.is_dir():
+        _fail(f"{flag} {out}: is a directory; give a file name")
+    if res in in_files:
+        _fail(f"{flag} {out}: is an input file; refusing to overwrite it")
+    if str(res) in seen:
+        _fail(f"{flag} {out}: the same file as {seen[str(res)]}")
+    seen[str(res)] = flag
+    parent = res.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        _fail(f"{flag} {out}: {parent} is a file, not a folder")
+    import tempfile
+
+    try:  # a real probe: os.access says yes to root on a read-only mount
+        with tempfile.TemporaryFile(dir=parent, prefix=".registration-probe-"):
+            pass
+    except OSError as exc:
+        _fail(f"{flag} {out}: cannot write in {parent} ({exc.strerror or exc})")
+
+
+def _check_display() -> None:
+    """``--rerun-spawn`` opens a viewer window: without a display it would hang, so say so first."""
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        _fail("--rerun-spawn needs a display (DISPLAY / WAYLAND_DISPLAY are unset); save a recording with "
+              "--rerun FILE.rrd and open it with `rerun FILE.rrd` where there is one")
+
+
+def _odometry_init(source: str, target: str) -> tuple[np.ndarray | None, str | None]:
+    """The log's odometry as the initial guess when both are scans of one CARMEN log, else (None, None)."""
+    try:
+        from .io.scans2d import log_odometry_guess
+    except ImportError:  # pragma: no cover - older io
+        return None, None
+    guess = log_odometry_guess(source, target)
+    return (None, None) if guess is None else guess
+
+
+def _describe_inputs(cfg, T0, init, init_note, is_global, window) -> None:
+    """``--verbose``: what was parsed, on stderr."""
+    if is_global:
+        where = "none: global alignment over the whole space"
+    elif T0 is None:
+        where = "identity (no --init)"
+    else:
+        where = f"{pose_text(T0)} (from {'--init ' + init if init else init_note}; as --init {init_arg(T0)})"
+    typer.echo(f"initial guess: {where}", err=True)
+    if window is not None:
+        typer.echo(f"search window: +-{window[0]:g} m, +-{window[1]:g} deg about the guess", err=True)
+    typer.echo(f"variant: {cfg.variant}   backend: {cfg.backend}   kernel: {cfg.kernel}   "
+               f"voxel: {cfg.voxel_size}   max distance: {cfg.max_correspondence_distance} m   "
+               f"tolerances: {cfg.translation_tolerance:g} m, {cfg.rotation_tolerance:g} rad", err=True)
 
 
 def _parse_search(spec: str | None, is_global: bool) -> tuple[float, float] | None:
@@ -272,15 +473,20 @@ def _inspector(rerun: Path | None, spawn: bool):
     return RerunInspector(recording_path=rerun, spawn=spawn, application_id="registration align")
 
 
-def _save_aligned(path: Path, result, src) -> None:
-    from . import lie
+def _save_aligned(path: Path, result, src) -> list[str]:
+    """Write the source's valid points, with their attributes, in the target frame; the notes to print."""
     from .io import save_cloud
-    from .types import Cloud, RegistrationError
+    from .io.aligned import aligned_cloud
+    from .types import RegistrationError
 
+    cloud, n_invalid = aligned_cloud(result.T_target_source, src)
     try:
-        save_cloud(path, Cloud(lie.transform_points(result.T_target_source, src.points)))
+        save_cloud(path, cloud)
     except RegistrationError as exc:
         _fail(str(exc))
+    if n_invalid:
+        return [f"note: {path}: {n_invalid} invalid points of the source (NaN/inf or (0, 0, 0)) not written"]
+    return []
 
 
 def _payload(result, cfg, T0, choice) -> dict:
@@ -358,13 +564,16 @@ def evaluate(
 def study(
     study_yaml: Annotated[Path, typer.Argument(help="Study file (datasets x methods x perturbations), or a bundled "
                                                "study's name (" + ", ".join(resources.studies()) + ")")],
-    output: Annotated[Path | None, typer.Option(help="Report folder (default: docs/studies/<name>).")] = None,
+    output: Annotated[Path | None, typer.Option(metavar="DIR", help="Report folder (default: "
+                                                "./study-results/<name>, under the current folder).")] = None,
     limit: Annotated[int | None, typer.Option(min=1, help="Reduced study: at most N pairs per dataset and N initial "
                                               "guesses per level (sequence studies: N frames).")] = None,
     workers: Annotated[int | None, typer.Option(min=1, help="Local worker processes (default: the CPU count; "
                                                 "1: run in this process).")] = None,
-    scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address (tcp://host:8786): run the study "
-                                                  "on that cluster.")] = None,
+    scheduler: Annotated[str | None, typer.Option(metavar="ADDRESS", help="Dask scheduler address (tcp://host:8786): "
+                                                  "run the study on that cluster. Only connect to a scheduler you "
+                                                  "trust: Dask sends results as pickles, which can run any code "
+                                                  "here when unpickled.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
     rerun: Annotated[Path | None, typer.Option(help="Also record our methods' registrations into one .rrd "
                                                "(replayed in this process; use --limit for big studies).")] = None,
@@ -375,7 +584,9 @@ def study(
     from .types import RegistrationError
 
     try:
-        out = output if output is not None else Path("docs") / "studies" / load_study(study_yaml).name
+        from .studies import default_output
+
+        out = output if output is not None else default_output(load_study(study_yaml).name)
         df = run_study(study_yaml, out, limit=limit, workers=workers, scheduler=scheduler, progress=not quiet)
         if rerun is not None or rerun_spawn:
             from .studies.record import record_study
@@ -503,13 +714,30 @@ def demo(
 
 
 def main() -> None:  # pragma: no cover - console entry for `python -m registration`
+    from typer._click import exceptions as cx  # typer's own copy of click's exceptions
+
     try:
-        app()
+        code = app(standalone_mode=False)
+    except cx.NoArgsIsHelpError as exc:
+        typer.echo(exc.ctx.get_help() if exc.ctx is not None else "registration --help")
+        sys.exit(EXIT_OK)
+    except cx.UsageError as exc:  # click's boxed usage text would be many lines
+        where = f" (registration {exc.ctx.info_name})" if exc.ctx is not None and exc.ctx.parent else ""
+        msg = exc.format_message()
+        typer.echo(f"error: {' '.join(msg.split())}{where}; see --help", err=True)
+        sys.exit(EXIT_USAGE)
+    except (typer.Abort, KeyboardInterrupt):
+        typer.echo("error: interrupted", err=True)
+        sys.exit(130)
     except SystemExit:
         raise
-    except Exception as exc:  # an internal error: one line, exit 1
-        typer.echo(f"internal error: {type(exc).__name__}: {exc}", err=True)
+    except MemoryError:
+        typer.echo("error: out of memory (smaller inputs, a coarser --voxel or a lower --max-points help)", err=True)
         sys.exit(EXIT_INTERNAL)
+    except Exception as exc:  # an internal error: one line, exit 1
+        typer.echo(f"internal error: {type(exc).__name__}: {' '.join(str(exc).split())}", err=True)
+        sys.exit(EXIT_INTERNAL)
+    sys.exit(code if isinstance(code, int) else EXIT_OK)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -23,6 +23,7 @@ __all__ = [
     "pca_normals",
     "scan_normals",
     "stride",
+    "valid_mask",
     "voxel_downsample",
 ]
 
@@ -118,11 +119,16 @@ def centroid(points: np.ndarray) -> np.ndarray:
     return np.ones(points.shape[0]) @ points / points.shape[0]
 
 
-def drop_invalid(cloud: Cloud, name: str, min_points: int) -> tuple[Cloud, int]:
-    """Drop NaN/inf points and points at exactly the origin (a sensor's "no return").
+def valid_mask(cloud: Cloud) -> np.ndarray:
+    """Which points registration uses: finite, not exactly at the origin, with finite normals.
 
-    Returns the cleaned cloud and the number of points dropped. Raises ``RegistrationError`` when
-    fewer than ``min_points`` remain.
+    The origin is a sensor's "no return" (organised PCD files, KITTI-style scans); NaN/inf rows
+    are invalid returns. :func:`drop_invalid` keeps exactly these points.
+
+    Returns
+    -------
+    (N,) bool array
+        True for a valid point.
     """
     p = cloud.points
     # one pass: |p|^2 is NaN/inf when any coordinate is, and 0 only at the origin (faster than
@@ -131,6 +137,17 @@ def drop_invalid(cloud: Cloud, name: str, min_points: int) -> tuple[Cloud, int]:
     keep = np.isfinite(s2) & (s2 > 0.0)
     if cloud.normals is not None:
         keep &= np.all(np.isfinite(cloud.normals), axis=1)
+    return keep
+
+
+def drop_invalid(cloud: Cloud, name: str, min_points: int) -> tuple[Cloud, int]:
+    """Drop NaN/inf points and points at exactly the origin (a sensor's "no return"): :func:`valid_mask`.
+
+    Returns the cleaned cloud and the number of points dropped. Raises ``RegistrationError`` when
+    fewer than ``min_points`` remain.
+    """
+    p = cloud.points
+    keep = valid_mask(cloud)
     n_drop = int(p.shape[0] - keep.sum())
     if n_drop:
         cloud = cloud.select(keep)

@@ -5,8 +5,10 @@ Every field is defined once, here, with its shape, units and frame.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -32,6 +34,29 @@ def _frozen(a: np.ndarray | None) -> np.ndarray | None:
         if base is None or (isinstance(base, np.ndarray) and not base.flags.writeable):
             return a
     a = np.array(a, dtype=float, copy=True)
+    a.setflags(write=False)
+    return a
+
+
+def _frozen_attribute(key: object, value: Any, n: int) -> np.ndarray:
+    """One per-point attribute, checked, as a read-only native-byte-order array of its own dtype.
+
+    As in :func:`_frozen`, an array that is already read-only (and not a view of something
+    writable) is shared; anything else is copied once.
+    """
+    if not isinstance(key, str) or not key:
+        raise RegistrationError(f"attribute names must be non-empty strings, got {key!r}")
+    a = np.asarray(value)
+    if a.dtype.kind not in "biuf":
+        raise RegistrationError(f"attribute {key!r} has dtype {a.dtype}; expected a bool, integer or float array")
+    if a.ndim not in (1, 2) or a.shape[0] != n:
+        raise RegistrationError(f"attribute {key!r} shape {a.shape} does not match {n} points: expected ({n},) "
+                                f"or ({n}, k)")
+    if not a.flags.writeable and a.dtype.isnative:
+        base = a.base
+        if base is None or (isinstance(base, np.ndarray) and not base.flags.writeable):
+            return a
+    a = np.array(a, dtype=a.dtype.newbyteorder("="), copy=True)
     a.setflags(write=False)
     return a
 
@@ -63,6 +88,25 @@ class Cloud:
     angle_min, angle_increment : float or None
         For ordered scans: the bearing of beam 0 and the angle between beams, radians, in the
         sensor frame (x forward, y left). Needed by projective correspondences.
+    attributes : read-only mapping of str to array, or None
+        Other per-point values a file carried, by the file's own field name, row-aligned with
+        ``points``: each an ``(N,)`` or ``(N, k)`` read-only array of its own numeric dtype (bool,
+        integer or float; stored in native byte order; from a binary file, possibly a strided
+        view of its records, so ``np.ascontiguousarray`` before a ``.view`` to another item
+        size). None when there are none (an empty mapping is stored as None). Registration
+        never reads them; ``select``, ``subset``, ``with_`` and ``transformed`` keep them, and
+        the PCD, PLY and KITTI ``.bin`` writers write them back. Common names, as the readers produce them:
+
+        * ``intensity``: return strength, in the sensor's own units (KITTI ``.bin``: float32
+          reflectance in [0, 1]; LAS: uint16; PTS: the file's number, float64);
+        * ``rgb`` / ``rgba`` (PCD): colour packed as PCL packs it, the bytes ``0x(aa)rrggbb``
+          of one float32 or uint32 per point; ``red green blue`` (PLY, LAS, PTS): one channel
+          each (PLY/PTS: uint8 0-255; LAS: uint16 0-65535);
+        * ``ring``: the laser (row) number of a spinning lidar; ``t`` / ``time``: the point's
+          time stamp (s, relative to the scan's start for Ouster/Velodyne drivers);
+          ``gps_time`` (LAS): GPS time (s);
+        * ``classification``, ``return_number`` (LAS); ``scalar_*`` (CloudCompare PLY scalar
+          fields, e.g. ``scalar_intensity``); ``curvature`` (PCL normals).
     """
 
     points: np.ndarray
@@ -72,6 +116,7 @@ class Cloud:
     beam_index: np.ndarray | None = None
     angle_min: float | None = None
     angle_increment: float | None = None
+    attributes: Mapping[str, np.ndarray] | None = None
 
     def __post_init__(self) -> None:
         pts = np.asarray(self.points, dtype=float)
@@ -97,6 +142,20 @@ class Cloud:
                 raise RegistrationError(f"beam_index shape {bi.shape} does not match {n} points")
             bi.setflags(write=False)
             object.__setattr__(self, "beam_index", bi)
+        if self.attributes is not None:
+            if not isinstance(self.attributes, Mapping):
+                raise RegistrationError(
+                    f"attributes must be a mapping of names to arrays, got {type(self.attributes).__name__}")
+            attrs = {k: _frozen_attribute(k, v, n) for k, v in self.attributes.items()}
+            # a read-only view of a private dict: the mapping is as frozen as the arrays in it
+            object.__setattr__(self, "attributes", MappingProxyType(attrs) if attrs else None)
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        # the attributes' read-only mapping proxy does not pickle: rebuild from a plain dict
+        # (copy.deepcopy and process pools go through here too)
+        return (Cloud, (self.points, self.normals, self.covariances, self.ordered, self.beam_index,
+                        self.angle_min, self.angle_increment,
+                        None if self.attributes is None else dict(self.attributes)))
 
     @property
     def dim(self) -> int:
@@ -107,7 +166,10 @@ class Cloud:
         return int(self.points.shape[0])
 
     def select(self, idx: np.ndarray) -> Cloud:
-        """Sub-cloud with the points at ``idx`` (an index array or boolean mask); keeps per-point fields."""
+        """Sub-cloud with the points at ``idx`` (an index array or boolean mask); keeps per-point fields.
+
+        Normals, covariances, beam indices and ``attributes`` are taken at the same rows.
+        """
         idx = np.asarray(idx)
         if idx.dtype == bool:
             # row gathers by index are much faster than boolean row masks (docs/measurements.md)
@@ -120,6 +182,64 @@ class Cloud:
             beam_index=None if self.beam_index is None else self.beam_index[idx],
             angle_min=self.angle_min,
             angle_increment=self.angle_increment,
+            attributes=None if self.attributes is None else _taken(self.attributes, idx),
+        )
+
+    def subset(self, mask_or_index: np.ndarray) -> Cloud:
+        """Sub-cloud at a boolean mask (length N) or an index array; the same as :meth:`select`.
+
+        Parameters
+        ----------
+        mask_or_index : (N,) bool array or (m,) int array
+            The rows to keep, in the order given (an index array may repeat or reorder rows).
+
+        Returns
+        -------
+        Cloud
+            The points with their normals, covariances, beam indices and ``attributes`` at the same
+            rows; ``ordered`` and the beam geometry are kept.
+        """
+        idx = np.asarray(mask_or_index)
+        if idx.dtype == bool and idx.shape != (len(self),):
+            raise RegistrationError(f"mask of shape {idx.shape} for a cloud of {len(self)} points")
+        return self.select(idx)
+
+    def transformed(self, T: np.ndarray) -> Cloud:
+        """This cloud moved by the rigid transform ``T``: ``x' = R @ x + t``.
+
+        Parameters
+        ----------
+        T : (d+1, d+1) float array
+            Homogeneous rigid transform into the new frame (e.g. a result's ``T_target_source``,
+            which maps the source's points into the target frame). Not checked for rigidity: a
+            non-rigid ``T`` leaves the normals and covariances meaningless.
+
+        Returns
+        -------
+        Cloud
+            Points ``R x + t``, normals ``R n``, covariances ``R C R^T``, in the new frame;
+            ``attributes``, ``ordered`` and ``beam_index`` kept. ``angle_min`` and
+            ``angle_increment`` are dropped: they give bearings in the sensor's frame, which the
+            points are no longer in.
+
+        Raises
+        ------
+        RegistrationError
+            When ``T`` is not a finite ``(d+1, d+1)`` array.
+        """
+        d = self.dim
+        T = np.asarray(T, dtype=float)
+        if T.shape != (d + 1, d + 1) or not np.all(np.isfinite(T)):
+            raise RegistrationError(f"transform must be a finite ({d + 1}, {d + 1}) array for a {d}D cloud, "
+                                    f"got shape {T.shape}")
+        R, t = T[:d, :d], T[:d, d]
+        return Cloud(
+            points=_fresh(self.points @ R.T + t),
+            normals=None if self.normals is None else _fresh(self.normals @ R.T),
+            covariances=None if self.covariances is None else _fresh(R @ self.covariances @ R.T),
+            ordered=self.ordered,
+            beam_index=self.beam_index,
+            attributes=self.attributes,
         )
 
     def with_(self, **changes: Any) -> Cloud:
@@ -132,9 +252,20 @@ class Cloud:
             beam_index=self.beam_index,
             angle_min=self.angle_min,
             angle_increment=self.angle_increment,
+            attributes=self.attributes,
         )
         fields.update(changes)
         return Cloud(**fields)
+
+
+def _taken(attributes: Mapping[str, np.ndarray], idx: np.ndarray) -> dict[str, np.ndarray]:
+    """Each attribute's rows at ``idx`` (new arrays, marked read-only so the Cloud shares them)."""
+    out = {}
+    for k, a in attributes.items():
+        b = a.take(idx, axis=0)
+        b.setflags(write=False)
+        out[k] = b
+    return out
 
 
 class StopReason(StrEnum):

@@ -43,7 +43,7 @@ def test_align_two_aces_scans_against_the_relation(tmp_path, data_dir):
     odo = lie.inverse(scans[i1].T_world_laser) @ scans[i2].T_world_laser
     x, y, th = odo[0, 2], odo[1, 2], np.arctan2(odo[1, 0], odo[0, 0])
     out = tmp_path / "result.json"
-    p = run("align", f"{log}#{i2}", f"{log}#{i1}", "--init", f"{x},{y},{th}", "--output", out)
+    p = run("align", f"{log}#{i2}", f"{log}#{i1}", "--init", f"{x},{y},{np.degrees(th)}", "--output", out)
     assert p.returncode in (0, 4), p.stderr
     assert "pose T_target_source" in p.stdout
     doc = json.loads(out.read_text())
@@ -242,11 +242,18 @@ def test_rerun_plot_and_plot_command(tmp_path, data_dir):
 
 
 def test_intel_turn_in_place_exits_4_naming_free_space():
-    """Issue 11's example on the command line: converged ~93 deg off; unverified, exit 4, a readable reason."""
+    """Issue 11's example on the command line: from the identity, converged ~93 deg off; unverified, exit 4,
+    a readable reason. By default two scans of one log start from its odometry instead, and pass."""
     log = Path(__file__).resolve().parent / "data" / "intel" / "intel_4970_5000.clf"
-    p = run("align", f"{log}#1", f"{log}#0")
+    p = run("align", f"{log}#1", f"{log}#0", "--init", "0,0,0")
     assert p.returncode == 4, (p.stdout, p.stderr)
     assert "free space" in p.stdout and "through walls" in p.stdout
     assert "verification: free_space" in p.stdout
-    off = run("align", f"{log}#1", f"{log}#0", "--verify", "off")
+    off = run("align", f"{log}#1", f"{log}#0", "--verify", "off", "--init", "0,0,0")
     assert off.returncode == 0 and "verification:" not in off.stdout  # the gates alone passed it before
+    odo = run("align", f"{log}#1", f"{log}#0", "--json")
+    assert odo.returncode == 0, odo.stderr
+    doc = json.loads(odo.stdout)
+    assert "odometry" in doc["init_source"]
+    T = np.array(doc["T_target_source"])
+    assert -100 < np.degrees(np.arctan2(T[1, 0], T[0, 0])) < -85  # the ~95 deg turn, not a wall-aligned twin

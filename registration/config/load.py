@@ -27,7 +27,7 @@ def validation_message(err: ValidationError, where: str, what: str = "configurat
         if e["type"] == "extra_forbidden":
             msg = "unknown key"
         ctx = e.get("ctx") or {}
-        if "expected" in ctx:
+        if "expected" in ctx and str(ctx["expected"]) not in msg:
             msg += f" (allowed: {ctx['expected']})"
         parts.append(f"{path}: {msg}")
     return f"{where}: invalid {what}: " + "; ".join(parts)
@@ -37,8 +37,11 @@ def _read_yaml(path: str | Path) -> dict[str, Any]:
     p = Path(path)
     if not p.exists() and not p.suffix and len(p.parts) == 1:
         p = resources.preset(p.name) or p  # a bundled preset, named without folder and extension
-    if not p.is_file():
+    if not p.exists():
         raise RegistrationError(f"{path}: config file not found")
+    from ..io.limits import check_regular_file  # a FIFO or a device would block or never end
+
+    check_regular_file(p, str(path))
     return read_yaml_mapping(p, "a config file must hold a mapping of option: value")
 
 
@@ -50,14 +53,79 @@ def read_yaml_mapping(p: Path, not_a_mapping: str, error: type[RegistrationError
     ``not_a_mapping`` when the document is not a mapping.
     """
     try:
-        data = yaml.safe_load(p.read_text())
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise error(f"{p}: cannot read ({exc.strerror or exc})") from None
+    if len(raw) > MAX_YAML_BYTES:
+        raise error(f"{p}: {len(raw):,} bytes; a config or study file is at most {MAX_YAML_BYTES:,}")
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise error(f"{p}: not a text file (not UTF-8); a YAML file of option: value lines is expected") from None
+    try:
+        node = yaml.compose(text, Loader=yaml.SafeLoader)
+        _check_expansion(node, p, error)
+        data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise error(f"{p}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    except RecursionError:
+        raise error(f"{p}: nested too deeply to be a config or study file") from None
     if data is None:
         data = {}
     if not isinstance(data, dict):
         raise error(f"{p}: {not_a_mapping}")
+    try:
+        _check_keys(data, p, error, ())
+    except RecursionError:
+        raise error(f"{p}: nested too deeply to be a config or study file") from None
     return data
+
+
+MAX_YAML_BYTES = 4_000_000
+"""Largest config or study file read (bytes); ours are a few kB."""
+MAX_YAML_NODES = 200_000
+"""Largest number of values a YAML document may expand to once its aliases are followed."""
+
+
+def _check_expansion(root: yaml.Node | None, p: Path, error: type[RegistrationError]) -> None:
+    """Refuse a document that expands past :data:`MAX_YAML_NODES` (a "billion laughs" alias bomb).
+
+    PyYAML shares an aliased node rather than copying it, so loading is cheap; what explodes is
+    anything that walks the result (validation, hashing, JSON). The expanded size is counted on
+    the node graph with one memo per node, in time linear in the document.
+    """
+    if root is None:
+        return
+    memo: dict[int, int] = {}
+    stack: list[tuple[yaml.Node, bool]] = [(root, False)]
+    while stack:
+        node, done = stack.pop()
+        key = id(node)
+        if key in memo and not done:
+            continue
+        children = ([c for kv in node.value for c in kv] if isinstance(node, yaml.MappingNode)
+                    else list(node.value) if isinstance(node, yaml.SequenceNode) else [])
+        if done:
+            memo[key] = min(1 + sum(memo[id(c)] for c in children), MAX_YAML_NODES + 1)
+            continue
+        stack.append((node, True))
+        stack.extend((c, False) for c in children if id(c) not in memo)
+    if memo[id(root)] > MAX_YAML_NODES:
+        raise error(f"{p}: expands to more than {MAX_YAML_NODES:,} values through its aliases "
+                    f"(an alias bomb?); refused")
+
+
+def _check_keys(data: object, p: Path, error: type[RegistrationError], where: tuple) -> None:
+    """Every mapping key is a string (``1:``, ``null:`` or ``[a]:`` keys are refused with their path)."""
+    if isinstance(data, dict):
+        for k, v in data.items():
+            if not isinstance(k, str):
+                at = ".".join(map(str, where)) or "(top level)"
+                raise error(f"{p}: key {k!r} ({type(k).__name__}) under {at}: option names are strings")
+            _check_keys(v, p, error, (*where, k))
+    elif isinstance(data, list):
+        for i, v in enumerate(data):
+            _check_keys(v, p, error, (*where, i))
 
 
 def load_config(path: str | Path) -> ICPConfig:
@@ -96,6 +164,10 @@ def resolve_config(
     default = "point_to_plane" if dim == 3 else "point_to_line"
     chosen = variant or overrides.get("variant") or layer.get("variant") or default
     backend = overrides.get("backend") or layer.get("backend") or "native"
+    for key, value in (("variant", chosen), ("backend", backend)):
+        if not isinstance(value, str):  # a list or mapping where a name belongs cannot key the defaults
+            raise RegistrationError(f"{where}: invalid configuration: {key}: expected a name, "
+                                    f"got {type(value).__name__} {value!r:.60}")
     merged: dict = {}
     merged.update(recommended_defaults(backend, chosen))
     merged.update(layer)

@@ -25,7 +25,7 @@ from ..quality.diagnostics import Rerun, diagnose_level
 from ..solvers import VARIANTS, make_prior
 from ..types import Cloud, Diagnostics, RegistrationError, Result, StopReason
 from .hooks import Inspector, NullInspector
-from .multiscale import build_levels
+from .multiscale import Level, build_levels
 
 __all__ = ["ICP", "PreparedPair"]
 
@@ -228,7 +228,9 @@ class ICP:
         src = self._prepare(source, "source")
         tgt = self._prepare(target, "target")
         frame = CentredFrame(src.centroid, tgt.centroid)
-        pyramid = Pyramid(src.cloud, tgt.cloud, build_levels(cfg),
+        levels = build_levels(cfg)
+        _check_voxels(levels, src.cloud, tgt.cloud)
+        pyramid = Pyramid(src.cloud, tgt.cloud, levels,
                           lambda cloud, role, needs: prepare(cloud, role, needs, cfg),
                           self.solver.needs_normals, self.solver.needs_covariances, cfg.normal_gate_deg is not None)
         return PreparedPair(src.cloud, tgt.cloud, frame, pyramid, T0, frame.centred(T0), src.n_dropped, tgt.n_dropped)
@@ -323,3 +325,27 @@ class ICP:
             backend=cfg.backend,
             extras=extras,
         )
+
+
+MAX_VOXELS_PER_AXIS = 1_000_000
+"""Most voxels a level's grid may span along one axis of the clouds' bounding box."""
+
+
+def _check_voxels(levels: list[Level], source: Cloud, target: Cloud) -> None:
+    """Refuse a voxel size so small for the clouds' extent that its grid cannot be indexed.
+
+    Open3D indexes voxels with 32-bit integers and our Morton order with 21 bits per axis; far
+    before either overflows, a voxel below a millionth of the extent keeps every point anyway.
+    """
+    extent = max(float(np.ptp(c.points, axis=0).max()) for c in (source, target))
+    for lv in levels:
+        v = lv.voxel_size
+        if v is None or extent <= 0.0:
+            continue
+        cells = extent / v
+        if cells > MAX_VOXELS_PER_AXIS:
+            raise RegistrationError(
+                f"voxel_size {v:g} m: the clouds span {extent:.4g} m, which is {cells:.3g} voxels along one "
+                f"axis (at most {MAX_VOXELS_PER_AXIS:,}); use a voxel of at least "
+                f"{extent / MAX_VOXELS_PER_AXIS:.3g} m, or no voxel_size to keep every point"
+            )

@@ -5,10 +5,12 @@ registry; ``load_cloud`` / ``save_cloud`` dispatch through it and ``cloud_suffix
 folder of frames may hold.
 """
 
+from .aligned import aligned_cloud
 from .clouds import cloud_suffixes, load_cloud, save_cloud, write_atomic
 from .scans2d import LaserScan, Relation, read_carmen, read_relations, scan_to_cloud
 
 __all__ = [
+    "aligned_cloud",
     "cloud_suffixes",
     "load_cloud",
     "save_cloud",

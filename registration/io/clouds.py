@@ -20,10 +20,13 @@ from collections.abc import Callable, Iterable
 from pathlib import Path, PurePath
 from typing import Any
 
+import numpy as np
+
 from ..registry import Registry
 from ..types import Cloud, RegistrationError
-from .compression import WRAPPERS, split_suffixes, unwrap, wrap
+from .compression import WRAPPERS, split_suffixes, wrap
 from .formats import FORMATS, CloudFormat, WriteOptions
+from .limits import check_regular_file, max_points, max_points_limit, read_capped
 
 __all__ = ["cloud_suffixes", "find_format", "load_cloud", "save_cloud", "supported_suffixes", "write_atomic"]
 
@@ -138,17 +141,15 @@ def cloud_suffixes(wrapped: bool = True, registry: Registry[CloudFormat] | None 
 
 
 def _split_selector(spec: str) -> tuple[str, str | None]:
-    if "#" in spec:
+    """``(path, selector or None)``: a ``#`` starts a selector unless the whole spec names a file.
+
+    ``scan#1.xyz`` is a file with a ``#`` in its name when it exists; ``log.clf#12`` is scan 12 of
+    ``log.clf`` when no file is called ``log.clf#12``.
+    """
+    if "#" in spec and not os.path.lexists(spec):
         path, sel = spec.rsplit("#", 1)
         return path, sel
     return spec, None
-
-
-def _check_is_file(p: Path, path: str) -> None:
-    if not p.exists():
-        raise RegistrationError(f"{path}: no such file")
-    if p.is_dir():
-        raise RegistrationError(f"{path}: is a directory, not a file")
 
 
 def _unsupported(p: Path, path: str) -> RegistrationError:
@@ -158,11 +159,12 @@ def _unsupported(p: Path, path: str) -> RegistrationError:
 
 
 def _file_bytes(p: Path, path: str, wrapper: str | None) -> bytes:
+    """The file's bytes, unwrapped, within the readers' byte budget (:mod:`registration.io.limits`)."""
     try:
-        data = p.read_bytes()
-    except OSError as exc:
-        raise RegistrationError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    return data if wrapper is None else unwrap(data, wrapper, path)
+        return read_capped(p, path, wrapper)
+    except MemoryError:
+        raise RegistrationError(f"{path}: out of memory while reading it (lower the point cap with --max-points "
+                                f"or REGISTRATION_MAX_POINTS)") from None
 
 
 def _guarded(path: str, reader: Callable[..., Cloud], *args: Any) -> Cloud:
@@ -171,13 +173,18 @@ def _guarded(path: str, reader: Callable[..., Cloud], *args: Any) -> Cloud:
         return reader(*args)
     except RegistrationError:
         raise
+    except MemoryError:
+        raise RegistrationError(
+            f"{path}: out of memory while reading it (lower the point cap with --max-points or "
+            f"REGISTRATION_MAX_POINTS, or read a smaller file)"
+        ) from None
     except Exception as exc:  # noqa: BLE001 -- a reader bug must still reach the user as one line
         raise RegistrationError(
             f"{path}: unexpected reader failure ({type(exc).__name__}: {' '.join(str(exc).split())})"
         ) from exc
 
 
-def load_cloud(spec: str | os.PathLike, max_range: float = 50.0) -> Cloud:
+def load_cloud(spec: str | os.PathLike, max_range: float = 50.0, *, max_points: int | None = None) -> Cloud:
     """Read a cloud or a scan from ``spec``.
 
     Parameters
@@ -188,6 +195,11 @@ def load_cloud(spec: str | os.PathLike, max_range: float = 50.0) -> Cloud:
         nearest to T s), ``scans.csv#ROW``.
     max_range : float
         For CARMEN log scans: ranges at or beyond this (m) are no-returns and dropped.
+    max_points : int, optional
+        Refuse files of more points than this, and files larger than it implies, stored or once
+        decompressed (:mod:`registration.io.limits`; default ``$REGISTRATION_MAX_POINTS`` or
+        ``DEFAULT_MAX_POINTS``). Compressed files are decompressed as a stream and abandoned at
+        the limit; FIFOs, sockets and devices are refused before they are opened.
 
     Returns
     -------
@@ -200,21 +212,53 @@ def load_cloud(spec: str | os.PathLike, max_range: float = 50.0) -> Cloud:
     ------
     RegistrationError
         With a one-line message that names the file, for a missing, unsupported, corrupt,
-        truncated or inconsistent file. No other exception type escapes for a bad file.
+        truncated or inconsistent file, or one beyond the limits. No other exception type escapes
+        for a bad file.
     """
+    with max_points_limit(max_points):
+        return _load(spec, max_range)
+
+
+def _load(spec: str | os.PathLike, max_range: float) -> Cloud:
     path, sel = _split_selector(str(spec))
     p = Path(path)
-    _check_is_file(p, path)
+    if sel is not None and not os.path.lexists(path):  # neither "a#b" nor "a" exists: name what was asked
+        raise RegistrationError(f"{spec}: no such file")
+    st = check_regular_file(p, path)  # before any sniffer opens it: a FIFO would block, /dev/zero never end
     fmt, wrapper = find_format(p)
     if fmt is not None and fmt.read_path is not None:
-        return _guarded(path, fmt.read_path, path, sel, max_range)
+        return _checked(path, _guarded(path, fmt.read_path, path, sel, max_range))
     if sel is not None:
         raise RegistrationError(f"{spec}: {_stray_selector()}")
-    if p.stat().st_size == 0:
+    if st.st_size == 0:
         raise RegistrationError(f"{path}: empty file")
     if fmt is None or fmt.read_bytes is None:
         raise _unsupported(p, path)
-    return _guarded(path, fmt.read_bytes, _file_bytes(p, path, wrapper), path)
+    return _checked(path, _guarded(path, fmt.read_bytes, _file_bytes(p, path, wrapper), path))
+
+
+MAX_COORDINATE = 1e12
+"""Largest finite coordinate magnitude accepted (m): 10^5 x Earth's radius, beyond any map frame.
+Larger values are a unit or encoding error, and their squares overflow in float64 beyond 1e154."""
+
+
+def _checked(path: str, cloud: Cloud) -> Cloud:
+    """Refuse a cloud above the point cap, or with finite coordinates beyond :data:`MAX_COORDINATE`."""
+    cap = max_points()
+    if len(cloud) > cap:
+        raise RegistrationError(f"{path}: {len(cloud):,} points, above the cap of {cap:,} "
+                                f"(raise it with --max-points or REGISTRATION_MAX_POINTS)")
+    with np.errstate(invalid="ignore"):
+        a = np.abs(cloud.points)
+        big = a > MAX_COORDINATE
+        if big.any():
+            big &= np.isfinite(a)
+    n_big = int(big.any(axis=1).sum()) if big.any() else 0
+    if n_big:
+        worst = float(np.max(np.where(big, a, 0.0)))
+        raise RegistrationError(f"{path}: {n_big} points have coordinates beyond {MAX_COORDINATE:g} m "
+                                f"(up to {worst:.3g}): not metres, or not coordinates")
+    return cloud
 
 
 # ----------------------------------------------------------------------------------------------

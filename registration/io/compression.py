@@ -10,7 +10,6 @@ from __future__ import annotations
 import bz2
 import gzip
 import lzma
-import zlib
 from pathlib import PurePath
 
 from ..types import RegistrationError
@@ -19,7 +18,6 @@ from .formats._common import fail
 __all__ = ["WRAPPERS", "split_suffixes", "unwrap", "wrap"]
 
 WRAPPERS = (".xz", ".gz", ".bz2")
-_DECOMPRESS = {".xz": lzma.decompress, ".gz": gzip.decompress, ".bz2": bz2.decompress}
 _COMPRESS = {".xz": lzma.compress, ".gz": lambda data: gzip.compress(data, mtime=0), ".bz2": bz2.compress}
 
 
@@ -56,15 +54,15 @@ def unwrap(data: bytes, wrapper: str, name: str) -> bytes:
     Raises
     ------
     RegistrationError
-        When the stream is corrupt or truncated, or decompresses to nothing.
+        When the stream is corrupt or truncated, decompresses to nothing, or to more than the
+        readers' byte budget (:mod:`registration.io.limits`: it is decompressed as a stream and
+        abandoned there, never whole in memory).
     """
-    decompress = _DECOMPRESS.get(wrapper)
-    if decompress is None:
+    if wrapper not in _COMPRESS:
         raise fail(name, f"unknown compression {wrapper!r}")
-    try:
-        out = decompress(data)
-    except (lzma.LZMAError, OSError, EOFError, ValueError, zlib.error) as exc:
-        raise fail(name, f"corrupt or truncated {wrapper} stream ({exc})") from None
+    from .limits import decompress_capped  # streamed, within the readers' byte budget
+
+    out = decompress_capped(data, wrapper, name)
     if not out:
         raise fail(name, f"empty after {wrapper} decompression")
     return out

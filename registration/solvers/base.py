@@ -246,14 +246,20 @@ class Truncation:
         return Truncation(threshold, rotation_scales(src), geometry)
 
 
+MIN_LEVER_ARM = 1e-150
+"""Floor of the lever arms (m): far below any scene, above float64's underflow once squared."""
+
+
 def twist_scales(k: int, rotation_scale: np.ndarray | float) -> np.ndarray:
     """``diag(S)`` for a twist of ``k`` coordinates: 1 for translation, the lever arms (m) for rotation.
 
     ``S^-1 H S^-1`` compares every direction as a length (``rotation_scales``); the lever arms are
-    floored at 1e-9 m.
+    floored at :data:`MIN_LEVER_ARM` only so that a cloud on its rotation centre does not divide
+    by zero: a fixed floor in metres (it was 1e-9 m) made every rotation of a nanometre-scale scene
+    look degenerate.
     """
     s = np.ones(k)
-    s[2 if k == 3 else 3:] = np.maximum(np.asarray(rotation_scale, dtype=float), 1e-9)
+    s[2 if k == 3 else 3:] = np.maximum(np.asarray(rotation_scale, dtype=float), MIN_LEVER_ARM)
     return s
 
 
@@ -323,7 +329,7 @@ def solve_increment(H: np.ndarray, g: np.ndarray, prior: StepPrior | None,
     if truncation is None:
         thr, L, geometry, always = 1e-10, np.ones(1 if k == 3 else 3), None, False
     else:
-        thr, L = truncation.threshold, np.maximum(truncation.rotation_scale, 1e-9)
+        thr, L = truncation.threshold, np.maximum(truncation.rotation_scale, MIN_LEVER_ARM)
         geometry, always = truncation.geometry, truncation.always_geometry
     if k == 3 and not always:
         xi3 = _solve3(H, g, thr, float(L[0]))

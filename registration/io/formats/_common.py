@@ -109,8 +109,12 @@ def _stack(cols: list[np.ndarray]) -> np.ndarray:
     return out
 
 
-def make_cloud(name: str, xyz: list[np.ndarray], nrm: list[np.ndarray] | None) -> Cloud:
-    """A float64 Cloud from per-axis columns (``x y z``) and optional normal columns.
+def make_cloud(name: str, xyz: list[np.ndarray], nrm: list[np.ndarray] | None, *,
+               attributes: dict[str, np.ndarray] | None = None) -> Cloud:
+    """A float64 Cloud from per-axis columns (``x y z``), optional normal columns and attributes.
+
+    ``attributes`` (name -> ``(N,)`` or ``(N, k)`` array) become ``Cloud.attributes``; give them
+    as :func:`attribute_column` makes them so that the Cloud takes them without another copy.
 
     Raises
     ------
@@ -122,7 +126,56 @@ def make_cloud(name: str, xyz: list[np.ndarray], nrm: list[np.ndarray] | None) -
         normals = None if nrm is None else _stack(nrm)
     if pts.shape[0] == 0:
         raise fail(name, "holds no points")
-    return Cloud(pts, normals=normals)
+    return Cloud(pts, normals=normals, attributes=attributes or None)
+
+
+def attribute_column(a: np.ndarray, dtype: np.dtype | str | None = None) -> np.ndarray:
+    """``a`` as a read-only, native-byte-order attribute column of ``dtype`` (default: its own).
+
+    A read-only array that already has that dtype (a field of a binary file's records, a view of
+    the file's bytes) is returned as it is: the Cloud shares it, no copy, and keeps the file's
+    buffer alive with it. Anything else (ASCII tables, the other byte order, a cast) is copied
+    once. Casts are unchecked (NaN read from ASCII into an integer field becomes an arbitrary
+    integer).
+    """
+    dt = np.dtype(a.dtype if dtype is None else dtype).newbyteorder("=")
+    if a.dtype == dt and a.dtype.isnative and not a.flags.writeable:
+        return a
+    with np.errstate(invalid="ignore", over="ignore"):
+        out = np.array(a, dtype=dt, order="C", copy=True)
+    out.setflags(write=False)
+    return out
+
+
+def attribute_columns(cloud: Cloud, reserved: list[str], what: str) -> list[tuple[str, np.ndarray]]:
+    """The cloud's attributes as ``(name, (N,) or (N, k) array)`` pairs, checked for a writer.
+
+    Parameters
+    ----------
+    cloud : Cloud
+        The cloud to write.
+    reserved : list of str
+        Names the writer already uses for coordinates and normals.
+    what : str
+        The format's name, for messages.
+
+    Raises
+    ------
+    RegistrationError
+        For a name that is not an ASCII word (the formats' headers split on whitespace), or one
+        that is among ``reserved``.
+    """
+    if cloud.attributes is None:
+        return []
+    out = []
+    for key, a in cloud.attributes.items():
+        if not (key.isascii() and key.isprintable() and key.split() == [key]):
+            raise RegistrationError(f"{what} cannot store attribute {key!r}: field names must be ASCII words")
+        if key in reserved:
+            raise RegistrationError(f"{what} cannot store attribute {key!r}: the name is taken by the coordinates "
+                                    f"or normals")
+        out.append((key, a))
+    return out
 
 
 def table_to_cloud(name: str, arr: np.ndarray) -> Cloud:

@@ -4,7 +4,9 @@ Specification: ASPRS, "LAS Specification 1.4 - R15" (2019) for the public header
 (extended) variable length records; Isenburg, "LASzip: lossless compression of LiDAR data",
 PE&RS 2013, for LAZ. Files are read with ``laspy`` (``lazrs`` backend for LAZ), imported only when a
 file is read, after the header has been checked against the file size (:func:`_check_las_header`):
-laspy trusts the header's counts.
+laspy trusts the header's counts. The point records' ``intensity`` (uint16), ``classification``,
+``return_number`` (uint8), ``gps_time`` (float64, s) and ``red green blue`` (uint16) become
+``Cloud.attributes`` when the point format has them. Not written.
 """
 
 from __future__ import annotations
@@ -17,10 +19,11 @@ import numpy as np
 
 from ...types import Cloud
 from . import FORMATS, CloudFormat
-from ._common import fail, make_cloud
+from ._common import attribute_column, fail, make_cloud
 
 __all__ = ["read_las"]
 
+_ATTRIBUTES = ("intensity", "classification", "return_number", "gps_time", "red", "green", "blue")
 _LAZ_MAX_RATIO = 20_000  # lazrs packs identical points ~2,900:1; more than this is a corrupt count
 
 # LASzip item types -> record bytes (None: any): BYTE, SHORT, INT, LONG, FLOAT, DOUBLE, POINT10,
@@ -186,7 +189,9 @@ def read_las(data: bytes, name: str) -> Cloud:
     Returns
     -------
     Cloud
-        The scaled and offset ``x y z`` as float64 (the file's coordinate reference system).
+        The scaled and offset ``x y z`` as float64 (the file's coordinate reference system);
+        ``intensity``, ``classification``, ``return_number``, ``gps_time`` and ``red green blue``
+        in ``attributes``, those the point format has, in laspy's types.
 
     Raises
     ------
@@ -203,13 +208,15 @@ def read_las(data: bytes, name: str) -> Cloud:
         las = laspy.read(io.BytesIO(data))
         declared = int(las.header.point_count)
         x, y, z = (np.asarray(c, dtype=np.float64) for c in (las.x, las.y, las.z))
+        dims = set(las.point_format.dimension_names)
+        attrs = {a: attribute_column(np.asarray(las[a])) for a in _ATTRIBUTES if a in dims}
     except (KeyboardInterrupt, SystemExit):
         raise
     except BaseException as exc:  # noqa: BLE001 -- laspy raises many kinds; lazrs panics are BaseExceptions
         raise fail(name, f"not a readable LAS/LAZ file ({type(exc).__name__}: {exc})") from None
     if len(x) != declared:
         raise fail(name, f"LAS holds {len(x)} points, its header declares {declared}")
-    return make_cloud(name, [x, y, z], None)
+    return make_cloud(name, [x, y, z], None, attributes=attrs)
 
 
 FORMATS.register(CloudFormat(

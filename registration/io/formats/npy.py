@@ -39,11 +39,37 @@ def read_npy(data: bytes, name: str) -> Cloud:
         For a file ``np.load`` cannot read without pickles, or an array that is not a numeric
         table of 2 or more columns.
     """
+    _check_header(data, name)
     try:
         arr = np.load(io.BytesIO(data), allow_pickle=False)
     except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:  # PK...: np.load takes it for a .npz
         raise RegistrationError(f"{name}: not a readable .npy file ({exc})") from None
+    if np.iscomplexobj(arr):  # np.asarray(float) would drop the imaginary part with a mere warning
+        raise RegistrationError(f"{name}: complex {arr.dtype} array; coordinates must be real numbers")
     return table_to_cloud(name, arr)
+
+
+def _check_header(data: bytes, name: str) -> None:
+    """Refuse a header whose shape and dtype need more bytes than the file holds, before ``np.load``
+    allocates them (a header claiming 10^12 x 3 floats would otherwise allocate 24 TB first)."""
+    f = io.BytesIO(data)
+    try:
+        version = np.lib.format.read_magic(f)
+        if version == (1, 0):
+            shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+        elif version in ((2, 0), (3, 0)):
+            shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+        else:
+            return  # np.load gives its own message
+    except (ValueError, OSError, EOFError):
+        return  # not a .npy header: np.load says so
+    if dtype.hasobject:
+        return  # refused by np.load(allow_pickle=False)
+    need = int(np.prod(shape, dtype=object)) * dtype.itemsize
+    have = len(data) - f.tell()
+    if need > have:
+        raise RegistrationError(f"{name}: the .npy header declares shape {tuple(shape)} of {dtype} "
+                                f"({need:,} bytes) but the file holds {have:,} bytes of data")
 
 
 def _write(cloud: Cloud, opt: WriteOptions) -> bytes:

@@ -4,8 +4,11 @@ Specification: PCL's "The PCD (Point Cloud Data) file format" (``pointclouds.org
 ``pcd_file_format`` tutorial) and ``pcl::PCDReader``. Read:
 
 * ``DATA ascii``, ``binary`` and ``binary_compressed`` (LZF, :mod:`._lzf`);
-* fields ``x y z`` of any SIZE/TYPE (F 2/4/8, I and U 1/2/4/8), any COUNT for other fields
-  (ignored); ``normal_x normal_y normal_z`` become normals;
+* fields ``x y z`` of any SIZE/TYPE (F 2/4/8, I and U 1/2/4/8); ``normal_x normal_y normal_z``
+  become normals; every other field (``intensity``, ``rgb``, ``ring``, ``t``, ``curvature``, ...,
+  any COUNT) becomes one of ``Cloud.attributes`` under its own name, in its declared type
+  (``(N,)``, or ``(N, COUNT)`` when COUNT > 1); PCL's padding fields ``_`` and repeated names
+  are skipped;
 * older headers: ``COLUMNS`` for ``FIELDS``, missing SIZE (4) / TYPE (F) / COUNT (1),
   WIDTH/HEIGHT/POINTS completed as PCL does, no ``DATA`` line (ASCII data from the first numeric
   line);
@@ -13,7 +16,10 @@ Specification: PCL's "The PCD (Point Cloud Data) file format" (``pointclouds.org
   drops them).
 
 Written: PCD v0.7 with ``x y z`` (and ``normal_x normal_y normal_z``), float64 or float32,
-``DATA binary`` or ``DATA ascii``.
+then the cloud's attributes in their own types (float16 as F 4, bool as U 1), ``DATA binary`` or
+``DATA ascii``. In ASCII a float32 ``rgb`` / ``rgba`` is written as PCL writes it: TYPE U, the
+packed colour's bits as an integer (opaque colours are NaN as floats); it reads back as uint32
+with the same bits.
 """
 
 from __future__ import annotations
@@ -27,6 +33,8 @@ import numpy as np
 from ...types import Cloud
 from . import FORMATS, CloudFormat, WriteOptions
 from ._common import (
+    attribute_column,
+    attribute_columns,
     columns,
     fail,
     header_int,
@@ -143,6 +151,7 @@ class _Layout:
     points: int
     index: dict[str, int] = field(default_factory=dict)  # field name -> its first position
     want: list[str] = field(default_factory=list)  # x y z [normal_x normal_y normal_z]
+    extra: list[str] = field(default_factory=list)  # every other field, once each: the attributes
 
     @property
     def step(self) -> int:
@@ -198,6 +207,7 @@ def _wanted_fields(lay: _Layout, name: str) -> None:
     lay.want = list(_XYZ)
     if all(a in lay.index and lay.counts[lay.index[a]] == 1 for a in _NORMALS):
         lay.want += _NORMALS
+    lay.extra = [f for f in lay.index if f not in lay.want and f != "_"]  # "_": PCL's padding
 
 
 def _layout(h: _Header, name: str) -> _Layout:
@@ -220,8 +230,31 @@ def _layout(h: _Header, name: str) -> _Layout:
 
 def _ascii_columns(rest: memoryview, lay: _Layout, name: str) -> dict[str, np.ndarray]:
     col_of = np.cumsum([0] + lay.counts[:-1])
-    arr = parse_ascii_table(bytes(rest), sum(lay.counts), lay.points, name, "PCD")
-    return {a: arr[:, col_of[lay.index[a]]] for a in lay.want}
+    text = bytes(rest)
+    arr = parse_ascii_table(text, sum(lay.counts), lay.points, name, "PCD")
+    cols = {a: arr[:, col_of[lay.index[a]]] for a in lay.want}
+    for a in lay.extra:
+        i = lay.index[a]
+        c0, c = int(col_of[i]), lay.counts[i]
+        col = arr[:, c0:c0 + c]
+        dt = lay.dtypes[i]
+        if dt.kind in "iu" and dt.itemsize == 8:
+            col = _exact_integers(text, col, c0, dt)
+        cols[a] = col[:, 0] if c == 1 else col
+    return cols
+
+
+def _exact_integers(text: bytes, col: np.ndarray, c0: int, dt: np.dtype) -> np.ndarray:
+    """64-bit integer columns parsed again as integers: float64 is exact only to 2**53.
+
+    The table already parsed as numbers, so a failure here means non-integer text in an integer
+    field: the float values are kept then.
+    """
+    try:
+        return np.loadtxt(io.StringIO(text.decode("ascii")), dtype=dt, usecols=range(c0, c0 + col.shape[1]),
+                          ndmin=2, comments=None)
+    except (ValueError, OverflowError):
+        return col
 
 
 def _binary_columns(rest: memoryview, lay: _Layout, name: str) -> dict[str, np.ndarray]:
@@ -235,7 +268,7 @@ def _binary_columns(rest: memoryview, lay: _Layout, name: str) -> dict[str, np.n
     rec = np.dtype([(f"f{i}", dt, (c,) if c > 1 else ())
                     for i, (dt, c) in enumerate(zip(lay.dtypes, lay.counts, strict=True))])
     arr = np.frombuffer(rest, dtype=rec, count=points)
-    return {a: arr[f"f{lay.index[a]}"] for a in lay.want}
+    return {a: arr[f"f{lay.index[a]}"] for a in lay.want + lay.extra}
 
 
 def _compressed_columns(rest: memoryview, lay: _Layout, name: str) -> dict[str, np.ndarray]:
@@ -258,8 +291,13 @@ def _compressed_columns(rest: memoryview, lay: _Layout, name: str) -> dict[str, 
     except LZFError as exc:
         raise fail(name, f"corrupt binary_compressed PCD (LZF): {exc}") from None
     offsets = np.cumsum([0] + [points * dt.itemsize * c for dt, c in zip(lay.dtypes, lay.counts, strict=True)])
-    return {a: np.frombuffer(raw, dtype=lay.dtypes[lay.index[a]], count=points, offset=int(offsets[lay.index[a]]))
+    cols = {a: np.frombuffer(raw, dtype=lay.dtypes[lay.index[a]], count=points, offset=int(offsets[lay.index[a]]))
             for a in lay.want}
+    for a in lay.extra:  # field-major: a field of COUNT c is c values per point, point after point
+        i = lay.index[a]
+        col = np.frombuffer(raw, dtype=lay.dtypes[i], count=points * lay.counts[i], offset=int(offsets[i]))
+        cols[a] = col if lay.counts[i] == 1 else col.reshape(points, lay.counts[i])
+    return cols
 
 
 _DATA_READERS = {"ascii": _ascii_columns, "binary": _binary_columns, "binary_compressed": _compressed_columns}
@@ -280,7 +318,8 @@ def read_pcd(data: bytes, name: str) -> Cloud:
     Cloud
         ``WIDTH * HEIGHT`` points (organised clouds flattened row-major, NaN points kept), with
         normals when the file has ``normal_x normal_y normal_z``; float64, in the file's frame
-        and units.
+        and units. Every other field is in ``attributes`` (its declared type; ``(N, COUNT)``
+        when COUNT > 1), None when there is none.
 
     Raises
     ------
@@ -296,11 +335,21 @@ def read_pcd(data: bytes, name: str) -> Cloud:
         raise fail(name, f"header only: no point data after the DATA line ({lay.points} points declared)")
     cols = _DATA_READERS[h.kind](rest, lay, name)
     normals = [cols[a] for a in lay.want[3:]] if lay.has_normals else None
-    return make_cloud(name, [cols[a] for a in lay.want[:3]], normals)
+    attrs = {a: attribute_column(cols[a], lay.dtypes[lay.index[a]]) for a in lay.extra}
+    return make_cloud(name, [cols[a] for a in lay.want[:3]], normals, attributes=attrs)
 
 
 # ----------------------------------------------------------------------------------------------
 # writer
+
+
+def _pcd_type(dt: np.dtype) -> tuple[str, np.dtype]:
+    """``(TYPE letter, stored dtype)`` of an attribute: its own type where PCD has it."""
+    if dt.kind == "b":
+        return "U", np.dtype("<u1")
+    if dt.kind == "f":
+        return "F", np.dtype("<f4" if dt.itemsize <= 4 else "<f8")  # PCL reads F 4 and F 8 only
+    return {"i": "I", "u": "U"}[dt.kind], dt.newbyteorder("<")
 
 
 def encode_pcd(cloud: Cloud, *, ascii: bool = False, float32: bool = False) -> bytes:
@@ -309,33 +358,75 @@ def encode_pcd(cloud: Cloud, *, ascii: bool = False, float32: bool = False) -> b
     Parameters
     ----------
     cloud : Cloud
-        A 3D cloud; normals are written as ``normal_x normal_y normal_z`` when present.
+        A 3D cloud; normals are written as ``normal_x normal_y normal_z`` when present, then each
+        of ``cloud.attributes`` as a field of its own name, type and COUNT (float16 as F 4, bool as
+        U 1; ASCII: a float32 ``rgb``/``rgba`` as TYPE U, its bits, as PCL writes it).
     ascii : bool
         Write ``DATA ascii`` (17 significant digits, exact) instead of ``DATA binary``.
     float32 : bool
-        Store float32 (``SIZE 4``, what PCL's own point types use) instead of float64.
+        Store the coordinates and normals as float32 (``SIZE 4``, what PCL's own point types use)
+        instead of float64; attributes keep their types.
 
     Returns
     -------
     bytes
         The file's contents.
+
+    Raises
+    ------
+    RegistrationError
+        For a 2D cloud, or an attribute whose name is not an ASCII word or is a coordinate's.
     """
     need_3d(cloud, "PCD")
     names, arr = columns(cloud)
     names = [{"nx": "normal_x", "ny": "normal_y", "nz": "normal_z"}.get(a, a) for a in names]
     dt = np.dtype("<f4" if float32 else "<f8")
     k, n = len(names), arr.shape[0]
+    extra = attribute_columns(cloud, names, "PCD")
+    fields, sizes, types, counts = list(names), [str(dt.itemsize)] * k, ["F"] * k, ["1"] * k
+    stored: list[tuple[np.ndarray, np.dtype, bool]] = []  # (values, stored dtype, packed colour as bits)
+    for key, a in extra:
+        typ, sdt = _pcd_type(a.dtype)
+        bits = ascii and key in ("rgb", "rgba") and sdt == np.float32
+        if bits:
+            typ, sdt = "U", np.dtype("<u4")
+        fields.append(key)
+        sizes.append(str(sdt.itemsize))
+        types.append(typ)
+        counts.append(str(1 if a.ndim == 1 else a.shape[1]))
+        stored.append((a.view(np.uint32) if bits else a, sdt, bits))
     header = (
         "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\n"
-        f"FIELDS {' '.join(names)}\nSIZE {' '.join([str(dt.itemsize)] * k)}\nTYPE {' '.join(['F'] * k)}\n"
-        f"COUNT {' '.join(['1'] * k)}\nWIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\n"
+        f"FIELDS {' '.join(fields)}\nSIZE {' '.join(sizes)}\nTYPE {' '.join(types)}\n"
+        f"COUNT {' '.join(counts)}\nWIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\n"
         f"DATA {'ascii' if ascii else 'binary'}\n"
     ).encode("ascii")
     if ascii:
-        buf = io.StringIO()
-        np.savetxt(buf, arr.astype(dt), fmt="%.9g" if float32 else "%.17g")
-        return header + buf.getvalue().encode("ascii")
-    return header + np.ascontiguousarray(arr, dtype=dt).tobytes()
+        return header + _ascii_rows(arr, dt, stored)
+    if not stored:
+        return header + np.ascontiguousarray(arr, dtype=dt).tobytes()
+    rec = np.empty(n, dtype=[("xyz", dt, (k,))] + [(f"a{i}", sdt, a.shape[1:]) for i, (a, sdt, _) in
+                                                   enumerate(stored)])
+    rec["xyz"] = arr
+    for i, (a, _sdt, _) in enumerate(stored):
+        rec[f"a{i}"] = a
+    return header + rec.tobytes()
+
+
+def _ascii_rows(arr: np.ndarray, dt: np.dtype, stored: list[tuple[np.ndarray, np.dtype, bool]]) -> bytes:
+    """The ASCII body: exact decimal text of every value (17 / 9 significant digits, integers)."""
+    fmts = ["%.9g" if dt == np.float32 else "%.17g"] * arr.shape[1]
+    cols = [arr.astype(dt)]
+    wide = False  # 64-bit integers do not fit float64: format them from Python ints
+    for a, sdt, _bits in stored:
+        fmts += ["%d" if sdt.kind in "iu" else "%.9g" if sdt.itemsize == 4 else "%.17g"] * (1 if a.ndim == 1 else
+                                                                                              a.shape[1])
+        cols.append(a.astype(sdt).reshape(len(a), -1))
+        wide |= sdt.kind in "iu" and sdt.itemsize == 8
+    table = np.hstack([c.astype(object) for c in cols]) if wide else np.hstack([c.astype(np.float64) for c in cols])
+    buf = io.StringIO()
+    np.savetxt(buf, table, fmt=fmts)
+    return buf.getvalue().encode("ascii")
 
 
 def _write(cloud: Cloud, opt: WriteOptions) -> bytes:

@@ -2,11 +2,15 @@
 
 Read: ``ascii``, ``binary_little_endian`` and ``binary_big_endian``; the ``vertex`` element with
 scalar properties ``x y z`` (any scalar type, PLY names or their ``float32``/``uint8``/... aliases)
-and optional ``nx ny nz`` (normals). Elements before ``vertex`` are skipped (binary: scalar
-properties only; ASCII: list properties too); elements after it (``face``, ...) are ignored.
+and optional ``nx ny nz`` (normals). Every other vertex property (``intensity``, ``red green
+blue``, CloudCompare's ``scalar_*``, ...) becomes one of ``Cloud.attributes``, ``(N,)`` in its
+declared type; a repeated name is read once. Elements before ``vertex`` are skipped (binary:
+scalar properties only; ASCII: list properties too); elements after it (``face``, ...) are ignored.
 
 Written: binary little endian, a ``vertex`` element of ``x y z`` (and ``nx ny nz``) as ``double``
-or ``float``.
+or ``float``, then one property per attribute in its own type (float16 as ``float``, bool as
+``uchar``; 64-bit integers, which PLY lacks, as ``double``); an ``(N, k)`` attribute ``a`` becomes
+``a_0 ... a_{k-1}``.
 """
 
 from __future__ import annotations
@@ -15,9 +19,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ...types import Cloud
+from ...types import Cloud, RegistrationError
 from . import FORMATS, CloudFormat, WriteOptions
-from ._common import columns, fail, header_int, header_lines, make_cloud, need_3d, parse_ascii_table, trailing_junk
+from ._common import (
+    attribute_column,
+    attribute_columns,
+    columns,
+    fail,
+    header_int,
+    header_lines,
+    make_cloud,
+    need_3d,
+    parse_ascii_table,
+    trailing_junk,
+)
 
 __all__ = ["encode_ply", "read_ply"]
 
@@ -107,6 +122,7 @@ class _Vertices:
     props: list
     index: dict[str, int]  # property name -> its first position
     want: list[str]  # x y z [nx ny nz]
+    extra: list[str]  # every other property, once each: the attributes
 
     @property
     def has_normals(self) -> bool:
@@ -132,7 +148,7 @@ def _vertex_element(elements: list[Element], name: str) -> _Vertices:
     want = ["x", "y", "z"]
     if all(a in idx for a in ("nx", "ny", "nz")):
         want += ["nx", "ny", "nz"]
-    return _Vertices(vi, n, props, idx, want)
+    return _Vertices(vi, n, props, idx, want, [p for p in idx if p not in want])
 
 
 def _ascii_columns(rest: memoryview, elements: list[Element], v: _Vertices, name: str) -> dict[str, np.ndarray]:
@@ -150,7 +166,7 @@ def _ascii_columns(rest: memoryview, elements: list[Element], v: _Vertices, name
     if v.position == len(elements) - 1 and len(parts) > n and parts[n].strip():
         raise fail(name, f"ASCII PLY holds more rows than its {n} vertices (vertex is the last element)")
     arr = parse_ascii_table(block, len(v.props), n, name, "PLY vertex")
-    return {a: arr[:, v.index[a]] for a in v.want}
+    return {a: arr[:, v.index[a]] for a in v.want + v.extra}
 
 
 def _binary_columns(rest: memoryview, elements: list[Element], v: _Vertices, order: str,
@@ -171,7 +187,7 @@ def _binary_columns(rest: memoryview, elements: list[Element], v: _Vertices, ord
     if v.position == len(elements) - 1 and trailing_junk(rest[need:]):
         raise fail(name, f"binary PLY holds {len(rest) - need} bytes more than its {n} vertices")
     arr = np.frombuffer(rest, dtype=rec, count=n, offset=offset)
-    return {a: arr[f"p{v.index[a]}"] for a in v.want}
+    return {a: arr[f"p{v.index[a]}"] for a in v.want + v.extra}
 
 
 def read_ply(data: bytes, name: str) -> Cloud:
@@ -188,7 +204,8 @@ def read_ply(data: bytes, name: str) -> Cloud:
     -------
     Cloud
         The vertices' ``x y z`` as float64 (the file's frame and units), with normals when
-        ``nx ny nz`` are present.
+        ``nx ny nz`` are present; the other vertex properties in ``attributes`` (their declared
+        types), None when there are none.
 
     Raises
     ------
@@ -206,11 +223,28 @@ def read_ply(data: bytes, name: str) -> Cloud:
     else:
         cols = _binary_columns(rest, elements, v, order, name)
     normals = [cols[a] for a in v.want[3:]] if v.has_normals else None
-    return make_cloud(name, [cols[a] for a in v.want[:3]], normals)
+    attrs = {a: attribute_column(cols[a], v.props[v.index[a]][1]) for a in v.extra}
+    return make_cloud(name, [cols[a] for a in v.want[:3]], normals, attributes=attrs)
 
 
 # ----------------------------------------------------------------------------------------------
 # writer
+
+
+_PLY_NAMES = {"i1": "char", "u1": "uchar", "i2": "short", "u2": "ushort", "i4": "int", "u4": "uint",
+              "f4": "float", "f8": "double"}
+
+
+def _ply_type(dt: np.dtype) -> tuple[str, np.dtype]:
+    """``(PLY type name, stored dtype)`` of an attribute: its own type where PLY has it."""
+    if dt.kind == "b":
+        dt = np.dtype("u1")
+    elif dt.kind == "f" and dt.itemsize < 4:
+        dt = np.dtype("f4")
+    elif dt.kind in "iu" and dt.itemsize == 8:
+        dt = np.dtype("f8")  # PLY has no 64-bit integers; exact to 2**53
+    code = f"{dt.kind}{dt.itemsize}"
+    return _PLY_NAMES[code], np.dtype("<" + code)
 
 
 def encode_ply(cloud: Cloud, *, float32: bool = False) -> bytes:
@@ -219,23 +253,53 @@ def encode_ply(cloud: Cloud, *, float32: bool = False) -> bytes:
     Parameters
     ----------
     cloud : Cloud
-        A 3D cloud; normals are written as ``nx ny nz`` when present.
+        A 3D cloud; normals are written as ``nx ny nz`` when present, then each of
+        ``cloud.attributes`` as a vertex property of its own name and type (see the module's
+        docstring for the types PLY lacks; an ``(N, k)`` attribute ``a`` as ``a_0 ... a_{k-1}``).
     float32 : bool
-        Store ``float`` instead of ``double`` properties.
+        Store the coordinates and normals as ``float`` instead of ``double`` properties;
+        attributes keep their types.
 
     Returns
     -------
     bytes
         The file's contents.
+
+    Raises
+    ------
+    RegistrationError
+        For a 2D cloud, or an attribute whose name is not an ASCII word or clashes with another
+        property.
     """
     need_3d(cloud, "PLY")
     names, arr = columns(cloud)
     t = "float" if float32 else "double"
+    dt = np.dtype("<f4" if float32 else "<f8")
+    props = [f"property {t} {a}\n" for a in names]
+    taken = set(names)
+    stored: list[tuple[np.ndarray, np.dtype]] = []
+    for key, a in attribute_columns(cloud, names, "PLY"):
+        ptype, sdt = _ply_type(a.dtype)
+        keys = [key] if a.ndim == 1 else [f"{key}_{j}" for j in range(a.shape[1])]
+        clash = taken.intersection(keys)
+        if clash:
+            raise RegistrationError(f"PLY cannot store attribute {key!r}: property {sorted(clash)[0]!r} is "
+                                    f"written twice")
+        taken.update(keys)
+        props += [f"property {ptype} {k}\n" for k in keys]
+        stored.append((a, sdt))
     header = (
         "ply\nformat binary_little_endian 1.0\ncomment written by registration\n"
-        f"element vertex {arr.shape[0]}\n" + "".join(f"property {t} {a}\n" for a in names) + "end_header\n"
+        f"element vertex {arr.shape[0]}\n" + "".join(props) + "end_header\n"
     ).encode("ascii")
-    return header + np.ascontiguousarray(arr, dtype="<f4" if float32 else "<f8").tobytes()
+    if not stored:
+        return header + np.ascontiguousarray(arr, dtype=dt).tobytes()
+    rec = np.empty(arr.shape[0], dtype=[("xyz", dt, (arr.shape[1],))] + [(f"a{i}", sdt, a.shape[1:]) for i, (a, sdt)
+                                                                          in enumerate(stored)])
+    rec["xyz"] = arr
+    for i, (a, _sdt) in enumerate(stored):
+        rec[f"a{i}"] = a
+    return header + rec.tobytes()
 
 
 def _write(cloud: Cloud, opt: WriteOptions) -> bytes:

@@ -2,8 +2,10 @@
 
 A file is one or more blocks, each a line with the block's point count followed by that many
 rows ``x y z [intensity [r g b]]`` (3, 4, 6 or 7 values, metres, the scanner's or the project's
-frame). Blocks are concatenated into one cloud; intensity and colour are dropped. Written: one
-block of ``x y z`` rows, 17 significant digits.
+frame). Blocks are concatenated into one cloud; the intensity (float64, the scanner's units) and
+colour (``red green blue``: uint8 when every value is an integer in 0-255, as Leica writes them,
+else float64) become ``Cloud.attributes`` when every block has them. Written: one block of
+``x y z`` rows, 17 significant digits (attributes are not written).
 """
 
 from __future__ import annotations
@@ -14,11 +16,13 @@ import numpy as np
 
 from ...types import Cloud
 from . import FORMATS, CloudFormat, WriteOptions
-from ._common import fail, header_int, make_cloud, need_3d, parse_ascii_table
+from ._common import attribute_column, fail, header_int, make_cloud, need_3d, parse_ascii_table
 
 __all__ = ["read_pts"]
 
 _COLUMNS = (3, 4, 6, 7)
+_INTENSITY = {4: 3, 7: 3}  # values per row -> the intensity's column
+_COLOUR = {6: 3, 7: 4}  # values per row -> the first colour column
 
 
 def _lines(data: bytes) -> tuple[np.ndarray, np.ndarray]:
@@ -31,7 +35,7 @@ def _lines(data: bytes) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _block(data: bytes, starts: np.ndarray, ends: np.ndarray, i: int, name: str) -> tuple[np.ndarray, int]:
-    """The points of the block whose count line is line ``i``, and the index of the line after it."""
+    """The rows (all values) of the block whose count line is line ``i``, and the index of the line after it."""
     count = header_int(data[starts[i]:ends[i]].decode("ascii", errors="replace").strip(), name, "point count")
     if i + count >= len(starts):
         raise fail(name, f"PTS: a block declares {count} points but {len(starts) - i - 1} lines follow")
@@ -41,7 +45,21 @@ def _block(data: bytes, starts: np.ndarray, ends: np.ndarray, i: int, name: str)
     if ncols not in _COLUMNS:
         raise fail(name, f"PTS: {ncols} values per row; expected x y z [intensity [r g b]] (3, 4, 6 or 7)")
     rows = parse_ascii_table(data[starts[i + 1]:ends[i + count]], ncols, count, name, "PTS")
-    return rows[:, :3], i + 1 + count
+    return rows, i + 1 + count
+
+
+def _attributes(blocks: list[np.ndarray]) -> dict[str, np.ndarray]:
+    """Intensity and colour of the points, when every non-empty block has them."""
+    widths = [b.shape[1] for b in blocks if len(b)]
+    out: dict[str, np.ndarray] = {}
+    if widths and all(w in _INTENSITY for w in widths):
+        out["intensity"] = attribute_column(np.concatenate([b[:, _INTENSITY[b.shape[1]]] for b in blocks if len(b)]))
+    if widths and all(w in _COLOUR for w in widths):
+        rgb = np.vstack([b[:, _COLOUR[b.shape[1]]:_COLOUR[b.shape[1]] + 3] for b in blocks if len(b)])
+        byte = bool(np.all((rgb >= 0) & (rgb <= 255) & (rgb == np.rint(rgb))))
+        for j, channel in enumerate(("red", "green", "blue")):
+            out[channel] = attribute_column(rgb[:, j], "u1" if byte else None)
+    return out
 
 
 def read_pts(data: bytes, name: str) -> Cloud:
@@ -57,7 +75,8 @@ def read_pts(data: bytes, name: str) -> Cloud:
     Returns
     -------
     Cloud
-        The points of every block, float64, in the file's frame and units (metres).
+        The points of every block, float64, in the file's frame and units (metres); their
+        ``intensity`` and ``red green blue`` in ``attributes`` when every block has them.
 
     Raises
     ------
@@ -71,12 +90,12 @@ def read_pts(data: bytes, name: str) -> Cloud:
         if not data[starts[i]:ends[i]].strip():  # blank lines between blocks and at the end
             i += 1
             continue
-        xyz, i = _block(data, starts, ends, i, name)
-        blocks.append(xyz)
-    pts = np.vstack(blocks) if blocks else np.empty((0, 3))
+        rows, i = _block(data, starts, ends, i, name)
+        blocks.append(rows)
+    pts = np.vstack([b[:, :3] for b in blocks]) if blocks else np.empty((0, 3))
     if len(pts) == 0:
         raise fail(name, "PTS: no points")
-    return make_cloud(name, [pts[:, 0], pts[:, 1], pts[:, 2]], None)
+    return make_cloud(name, [pts[:, 0], pts[:, 1], pts[:, 2]], None, attributes=_attributes(blocks))
 
 
 def _write(cloud: Cloud, opt: WriteOptions) -> bytes:

@@ -68,7 +68,7 @@ def read_text(data: bytes, name: str) -> Cloud:
         different lengths, no numeric rows, or fewer than 2 columns.
     """
     try:
-        text = data.decode("utf-8")
+        text = data.decode("utf-8-sig")  # a byte-order mark is not part of the first row
     except UnicodeDecodeError:
         raise RegistrationError(f"{name}: not a text file") from None
     return table_to_cloud(name, _rows(name, text))
