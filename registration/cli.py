@@ -273,7 +273,7 @@ def align(
                                                       ".xyz/.txt/.csv, .pcd, .ply, .bin).")] = None,
     as_json: Annotated[bool, typer.Option("--json", metavar="", help="Machine-readable result on stdout, and "
                                           "nothing else there.")] = False,
-    quiet: Annotated[bool, typer.Option("--quiet", metavar="", help="Print nothing but errors (with --json: "
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", metavar="", help="Print nothing but errors (with --json: "
                                         "the JSON only); use the exit code.")] = False,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", metavar="", help="Also print, on stderr, what was "
                                           "parsed: the initial guess (m, deg) and where it came from, the "
@@ -303,6 +303,8 @@ def align(
         src, tgt, T0, cfg, choice, warnings = _align_inputs(source, target, variant, config,
                                                              None if is_global else init, backend, voxel,
                                                              max_distance, verify, global_method)
+    if save_aligned is not None:
+        _check_cloud_output(save_aligned, src.dim)
     init_note = None
     if T0 is None and not is_global:
         T0, init_note = _odometry_init(source, target)
@@ -318,9 +320,10 @@ def align(
             insp.close()
     notes = [] if init_note is None else [f"note: {init_note}"]
     if plot is not None:
-        from .viz.plots import plot_result
+        from .viz.plots import plot_notes, plot_result
 
         plot_result(result, src, tgt, path=plot, init=T0)
+        notes += [f"note: {n}" for n in plot_notes(result, src, tgt)]
     if save_aligned is not None:
         notes += _save_aligned(save_aligned, result, src)
     if not quiet:  # only once the run has gone through: an error stays a single line
@@ -378,6 +381,17 @@ def _check_output(flag: str, out: Path, in_files: list[Path], seen: dict[str, st
             pass
     except OSError as exc:
         _fail(f"{flag} {out}: cannot write in {parent} ({exc.strerror or exc})")
+
+
+def _check_cloud_output(path: Path, dim: int) -> None:
+    """``--save-aligned``: a format with a writer that takes a ``dim``-D cloud; exit 2 before running."""
+    from .io.clouds import check_writable
+    from .types import RegistrationError
+
+    try:
+        check_writable(path, dim)
+    except RegistrationError as exc:
+        _fail(f"--save-aligned {exc}")
 
 
 def _check_display() -> None:
@@ -518,9 +532,9 @@ def _report(result, payload: dict, output: Path | None, as_json: bool, quiet: bo
 
 @app.command()
 def choose(
-    source: Annotated[str, typer.Argument(help="Source file.")],
-    target: Annotated[str, typer.Argument(help="Target file.")],
-    as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
+    source: Annotated[str, typer.Argument(metavar="SOURCE", help="Source file.")],
+    target: Annotated[str, typer.Argument(metavar="TARGET", help="Target file.")],
+    as_json: Annotated[bool, typer.Option("--json", metavar="", help="Machine-readable output.")] = False,
 ) -> None:
     """Choose the variant for a pair from the target's local structure and print the evidence."""
     from .choose import choose_variant
@@ -542,12 +556,14 @@ def choose(
 
 @app.command()
 def evaluate(
-    log: Annotated[Path, typer.Argument(help="CARMEN log (.clf / .clf.bz2).")],
-    relations: Annotated[Path, typer.Argument(help="Relations file (t1 t2 dx dy dz droll dpitch dyaw).")],
-    config: Annotated[str | None, typer.Option(help="YAML preset.")] = None,
-    variant: Annotated[str | None, typer.Option(help="Variant.")] = None,
-    max_dt: Annotated[float, typer.Option(help="Only relations with t2 - t1 <= this (s).")] = 5.0,
-    max_range: Annotated[float, typer.Option(help="No-return range (m).")] = 50.0,
+    log: Annotated[Path, typer.Argument(metavar="LOG", help="CARMEN log (.clf / .clf.bz2).")],
+    relations: Annotated[Path, typer.Argument(metavar="RELATIONS",
+                                              help="Relations file (t1 t2 dx dy dz droll dpitch dyaw).")],
+    config: Annotated[str | None, typer.Option(metavar="PRESET", help="YAML preset.")] = None,
+    variant: Annotated[str | None, typer.Option(metavar="NAME", parser=_choice("--variant", VARIANTS.names()),
+                                                help="Variant: " + " | ".join(VARIANTS.names()))] = None,
+    max_dt: Annotated[float, typer.Option(metavar="S", help="Only relations with t2 - t1 <= this (s).")] = 5.0,
+    max_range: Annotated[float, typer.Option(metavar="M", min=0.0, help="No-return range (m).")] = 50.0,
 ) -> None:
     """Register the scan pairs of a relations file and report errors (Kümmerle et al. 2009)."""
     from .evaluation import evaluate_relations
@@ -562,27 +578,36 @@ def evaluate(
 
 @app.command()
 def study(
-    study_yaml: Annotated[Path, typer.Argument(help="Study file (datasets x methods x perturbations), or a bundled "
+    study_yaml: Annotated[Path, typer.Argument(metavar="STUDY",
+                                               help="Study file (datasets x methods x perturbations), or a bundled "
                                                "study's name (" + ", ".join(resources.studies()) + ")")],
     output: Annotated[Path | None, typer.Option(metavar="DIR", help="Report folder (default: "
                                                 "./study-results/<name>, under the current folder).")] = None,
-    limit: Annotated[int | None, typer.Option(min=1, help="Reduced study: at most N pairs per dataset and N initial "
+    limit: Annotated[int | None, typer.Option(metavar="N", min=1,
+                                              help="Reduced study: at most N pairs per dataset and N initial "
                                               "guesses per level (sequence studies: N frames).")] = None,
-    workers: Annotated[int | None, typer.Option(min=1, help="Local worker processes (default: the CPU count; "
+    workers: Annotated[int | None, typer.Option(metavar="N", min=1,
+                                                help="Local worker processes (default: the CPU count; "
                                                 "1: run in this process).")] = None,
     scheduler: Annotated[str | None, typer.Option(metavar="ADDRESS", help="Dask scheduler address (tcp://host:8786): "
                                                   "run the study on that cluster. Only connect to a scheduler you "
                                                   "trust: Dask sends results as pickles, which can run any code "
                                                   "here when unpickled.")] = None,
-    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
-    rerun: Annotated[Path | None, typer.Option(help="Also record our methods' registrations into one .rrd "
+    quiet: Annotated[bool, typer.Option("--quiet", metavar="", help="No progress bar.")] = False,
+    rerun: Annotated[Path | None, typer.Option(metavar="FILE.rrd",
+                                               help="Also record our methods' registrations into one .rrd "
                                                "(replayed in this process; use --limit for big studies).")] = None,
-    rerun_spawn: Annotated[bool, typer.Option("--rerun-spawn", help="Open the Rerun viewer on it.")] = False,
+    rerun_spawn: Annotated[bool, typer.Option("--rerun-spawn", metavar="", help="Open the Rerun viewer on it "
+                                              "(needs a display).")] = False,
 ) -> None:
     """Run a comparison study (resumable: finished runs are kept) and write its tables, summary and plots."""
     from .studies import load_study, run_study
     from .types import RegistrationError
 
+    if rerun_spawn:
+        _check_display()
+    if rerun is not None:
+        _check_outputs({"--rerun": rerun}, ())
     try:
         from .studies import default_output
 
@@ -646,33 +671,50 @@ def variants() -> None:
 
 @app.command("plot")
 def plot_cmd(
-    result_json: Annotated[Path, typer.Argument(help="A result written by `registration align --output`.")],
-    out: Annotated[Path, typer.Option("-o", "--output", help="PNG to write.")] = Path("registration.png"),
-    source: Annotated[str | None, typer.Option(help="Source file, for the before/after overlay.")] = None,
-    target: Annotated[str | None, typer.Option(help="Target file, for the before/after overlay.")] = None,
-    width: Annotated[int, typer.Option(help="Width in pixels.")] = 1400,
-    height: Annotated[int, typer.Option(help="Height in pixels.")] = 900,
+    result_json: Annotated[Path, typer.Argument(metavar="RESULT.json",
+                                                help="A result written by `registration align --output`.")],
+    out: Annotated[Path, typer.Option("-o", "--output", metavar="FILE.png",
+                                      help="PNG to write.")] = Path("registration.png"),
+    source: Annotated[str | None, typer.Option(metavar="FILE",
+                                               help="Source file, for the before/after overlay.")] = None,
+    target: Annotated[str | None, typer.Option(metavar="FILE",
+                                               help="Target file, for the before/after overlay.")] = None,
+    width: Annotated[int, typer.Option(metavar="PX", min=100, max=20000, help="Width in pixels.")] = 1400,
+    height: Annotated[int, typer.Option(metavar="PX", min=100, max=20000, help="Height in pixels.")] = 900,
 ) -> None:
     """Plot a saved result: convergence curve, and the before/after overlay when clouds are given."""
     from .io import load_cloud
+    from .io.limits import check_regular_file
     from .types import RegistrationError
-    from .viz.plots import plot_result
+    from .viz.plots import plot_notes, plot_result
 
+    _check_outputs({"--output": out}, (str(result_json), *(x for x in (source, target) if x)))
     try:
-        doc = json.loads(result_json.read_text())
+        st = check_regular_file(result_json, str(result_json))
+        if st.st_size > 256 << 20:
+            _fail(f"{result_json}: {st.st_size:,} bytes; not a result written by `registration align --output`")
+        doc = json.loads(result_json.read_text(encoding="utf-8"))
+    except RegistrationError as exc:
+        _fail(str(exc))
     except (OSError, ValueError) as exc:
-        _fail(f"{result_json}: not a readable result JSON ({exc})")
+        _fail(f"{result_json}: not a readable result JSON ({' '.join(str(exc).split())})")
+    if not isinstance(doc, dict) or "T_target_source" not in doc:
+        _fail(f"{result_json}: not a result written by `registration align --output` (no T_target_source)")
     try:
         src = load_cloud(source) if source else None
         tgt = load_cloud(target) if target else None
         plot_result(doc, src, tgt, path=out, width=width, height=height)
-    except (RegistrationError, ValueError, KeyError) as exc:
-        _fail(f"{result_json}: {exc}")
+        notes = plot_notes(doc, src, tgt)
+    except (RegistrationError, ValueError, KeyError, TypeError) as exc:
+        _fail(f"{result_json}: {' '.join(str(exc).split())}")
+    for note in notes:
+        typer.echo(f"note: {note}", err=True)
 
 
 @app.command()
 def demo(
-    data: Annotated[Path | None, typer.Option(help="Folder with carmen-2d/aces.clf.bz2 and aces.relations "
+    data: Annotated[Path | None, typer.Option(metavar="DIR",
+                                              help="Folder with carmen-2d/aces.clf.bz2 and aces.relations "
                                               "(default: the data bundled with the package).")] = None,
 ) -> None:
     """Register the bundled ACES scan pairs (695 relations) and compare with odometry and plain ICP."""

@@ -402,3 +402,52 @@ def test_rerun_spawn_without_a_display_says_so(tmp_path):
 def test_dask_help_warns_about_unpickling():
     p = cli("study", "--help", env_extra={"COLUMNS": "200"})
     assert "unpickled" in p.stdout
+
+
+def test_save_aligned_format_is_checked_before_running(tmp_path):
+    scan = Path(__file__).parent / "data" / "intel" / "intel_4970_5000.clf"
+    align_bad(tmp_path, f"{scan}#1", f"{scan}#0", "--save-aligned", tmp_path / "out" / "a.pcd",
+              needle="PCD holds 3D points; this cloud is 2D")
+    align_bad(tmp_path, GOOD, GOOD, "--save-aligned", tmp_path / "out" / "a.docx", needle="cannot write '.docx'")
+
+
+def test_save_aligned_writes_valid_points_with_attributes(tmp_path):
+    from registration.io import load_cloud, save_cloud
+    from registration.types import Cloud
+
+    pts = np.loadtxt(GOOD)
+    pts[[3, 7]] = 0.0  # "no return" points
+    pts[11] = np.nan
+    inten = np.arange(len(pts), dtype=np.float32)
+    save_cloud(tmp_path / "src.ply", Cloud(pts, attributes={"intensity": inten}))
+    out = tmp_path / "aligned.ply"
+    p = cli("align", tmp_path / "src.ply", GOOD, "--save-aligned", out, "--variant", "point_to_point")
+    assert p.returncode in (0, 4), p.stderr
+    assert "3 invalid points" in p.stderr
+    got = load_cloud(out)
+    keep = np.setdiff1d(np.arange(len(pts)), [3, 7, 11])
+    assert len(got) == len(keep)
+    assert np.array_equal(got.attributes["intensity"], inten[keep])
+
+
+@pytest.mark.parametrize("content, needle", [
+    (None, "is a character device"),
+    (b'{"a": 1}', "no T_target_source"),
+    (b"[1, 2, 3]", "no T_target_source"),
+    (b"\xff\xfe garbage", "not a readable result JSON"),
+], ids=["dev-null", "wrong-keys", "a-list", "binary"])
+def test_plot_refuses_what_is_not_a_result(tmp_path, content, needle):
+    src = Path("/dev/null") if content is None else tmp_path / "r.json"
+    if content is not None:
+        src.write_bytes(content)
+    p = cli("plot", src, "-o", tmp_path / "out.png")
+    assert_one_error(p, needle)
+    assert not (tmp_path / "out.png").exists()
+
+
+def test_plot_says_what_is_missing(tmp_path):
+    out = tmp_path / "r.json"
+    assert cli("align", GOOD, GOOD, "--output", out, "--quiet").returncode == 0
+    p = cli("plot", out, "-o", tmp_path / "p.png")
+    assert p.returncode == 0 and (tmp_path / "p.png").exists()
+    assert p.stderr.startswith("note: no --source/--target given")

@@ -28,7 +28,7 @@ from .compression import WRAPPERS, split_suffixes, wrap
 from .formats import FORMATS, CloudFormat, WriteOptions
 from .limits import check_regular_file, max_points, max_points_limit, read_capped
 
-__all__ = ["cloud_suffixes", "find_format", "load_cloud", "save_cloud", "supported_suffixes", "write_atomic"]
+__all__ = ["check_writable", "cloud_suffixes", "find_format", "load_cloud", "save_cloud", "supported_suffixes", "write_atomic"]
 
 def _stray_selector() -> str:
     """Which formats take a ``#`` selector, from the registry."""
@@ -297,6 +297,21 @@ def _writer_for(p: Path) -> tuple[CloudFormat, str, str | None]:
     listed = _unique(s for f in writers for s in f.suffixes)
     choices = " or ".join([", ".join(listed[:-1]), listed[-1]] if len(listed) > 1 else listed)
     raise RegistrationError(f"cannot write {suffix or '(no extension)'!r}; use {choices}")
+
+
+def check_writable(path: str | os.PathLike, dim: int) -> None:
+    """Raise now, before any work, when ``save_cloud(path, cloud)`` would refuse a ``dim``-D cloud.
+
+    The format is found from the suffix, and its writer is run on a three-point cloud of that
+    dimension (so a 3D-only format refuses a 2D scan here, not after a registration has run).
+    """
+    p = Path(path)
+    try:
+        fmt, suffix, _ = _writer_for(p)
+        assert fmt.write is not None
+        fmt.write(Cloud(np.eye(3, dim)), WriteOptions(suffix))
+    except RegistrationError as exc:
+        raise RegistrationError(f"{path}: {exc}") from None
 
 
 def save_cloud(path: str | os.PathLike, cloud: Cloud, *, ascii: bool = False, float32: bool = False) -> None:

@@ -26,18 +26,22 @@ every method after the SE(3) alignment evo applies for the ATE, and the referenc
 
 from __future__ import annotations
 
+import re
+from collections.abc import Iterable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from ..io import write_atomic
 
-__all__ = ["summary_tables", "write_report", "write_sequence_report", "QUANTILES"]
+__all__ = ["summary_tables", "write_report", "write_sequence_report", "QUANTILES", "method_styles",
+           "reduced_banner", "safe_name", "trajectory_plot"]
 
 QUANTILES = (0.5, 0.75, 0.95)
 
 
-def _plt():
+def _plt() -> Any:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -46,17 +50,17 @@ def _plt():
     return plt
 
 
-def _errors_inf(g, col: str) -> np.ndarray:
+def _errors_inf(g: Any, col: str) -> np.ndarray:
     v = g[col].to_numpy(dtype=float, na_value=np.nan)
     return np.where(np.isfinite(v), v, np.inf)
 
 
-def _level_order(df) -> list[str]:
+def _level_order(df: Any) -> list[str]:
     lv = df.groupby("level")[["level_translation", "level_rotation_deg"]].max()
     return list(lv.sort_values(["level_translation", "level_rotation_deg"]).index)
 
 
-def _method_order(df) -> list[str]:
+def _method_order(df: Any) -> list[str]:
     seen = []
     for m in df["method"]:
         if m not in seen:
@@ -64,7 +68,7 @@ def _method_order(df) -> list[str]:
     return seen
 
 
-def summary_tables(df):
+def summary_tables(df: Any) -> tuple[Any, Any, Any]:
     """The summary's tables as DataFrames.
 
     Parameters
@@ -118,7 +122,7 @@ def summary_tables(df):
     return success, stats, per_dataset
 
 
-def _fmt(v, digits: int = 3) -> str:
+def _fmt(v: Any, digits: int = 3) -> str:
     if v is None or (isinstance(v, float) and np.isnan(v)):
         return "–"
     if isinstance(v, (float, np.floating)):
@@ -128,7 +132,7 @@ def _fmt(v, digits: int = 3) -> str:
     return str(v)
 
 
-def _md_table(frame, index_name: str, digits: int = 3, pct: bool = False) -> str:
+def _md_table(frame: Any, index_name: str, digits: int = 3, pct: bool = False) -> str:
     cols = list(frame.columns)
     lines = ["| " + " | ".join([index_name, *map(str, cols)]) + " |",
              "|" + "---|" + "---:|" * len(cols)]
@@ -138,25 +142,126 @@ def _md_table(frame, index_name: str, digits: int = 3, pct: bool = False) -> str
     return "\n".join(lines)
 
 
-def _save(fig, path: Path) -> None:
+def reduced_banner(limit: int | None) -> str | None:
+    """The marker of a reduced run (``--limit N``), None for a full one."""
+    return None if limit is None else f"REDUCED RUN (--limit {int(limit)}): not the full study"
+
+
+def safe_name(name: object) -> str:
+    """``name`` as a file-name component that stays inside its folder.
+
+    Letters, digits, ``-``, ``_`` and ``.`` are kept, every other character becomes ``_``; runs of
+    dots (``..``) and a leading dot become ``_`` too, so that ``../../x`` is ``______x`` and no name
+    is hidden or reaches a parent folder. Empty names become ``_``; at most 120 characters.
+
+    Parameters
+    ----------
+    name : str
+        A study, dataset, method or sequence name.
+
+    Returns
+    -------
+    str
+        The sanitised name (never empty, never ``.`` / ``..``, no path separator).
+    """
+    s = re.sub(r"[^A-Za-z0-9._-]", "_", str(name))
+    s = re.sub(r"\.{2,}", lambda m: "_" * len(m.group()), s)
+    if s.startswith("."):
+        s = "_" + s[1:]
+    return s[:120] or "_"
+
+
+def _unique_file(stem: str, suffix: str, used: set[str]) -> str:
+    """``stem + suffix``, or ``stem-2 + suffix`` ... when sanitising made two names the same."""
+    fn, k = stem + suffix, 2
+    while fn in used:
+        fn, k = f"{stem}-{k}{suffix}", k + 1
+    used.add(fn)
+    return fn
+
+
+def _save(fig: Any, path: Path, banner: str | None = None) -> None:
+    """Write ``fig`` as a PNG, whole or not at all; ``banner`` (a reduced run) heads its title."""
     import io
 
+    if banner:
+        title = fig.get_suptitle()
+        fig.suptitle(banner + ("\n" + title if title else ""), color="#b03a2e", fontweight="bold")
+        from matplotlib.layout_engine import ConstrainedLayoutEngine
+
+        if not isinstance(fig.get_layout_engine(), ConstrainedLayoutEngine):  # tight_layout: make room for it
+            n_lines = 1 + (title.count("\n") + 1 if title else 0)
+            fig.tight_layout(rect=(0, 0, 1, 1 - (0.1 + 0.3 * n_lines) / fig.get_figheight()))
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
     write_atomic(path, buf.getvalue())
 
 
-def _colors(n: int):
+_LINESTYLES = ("-", "--", "-.", ":")
+_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*", "<", ">", "h")
+_HATCHES = ("", "////", "....", "xxx")
+
+
+def _colors(n: int) -> list[Any]:
+    """``n`` colours: tab10, or for more than ten tab20's dark shades first, then its light ones."""
     plt = _plt()
-    cmap = plt.get_cmap("tab20" if n > 10 else "tab10")
-    return [cmap(i % cmap.N) for i in range(n)]
+    if n <= 10:
+        cmap = plt.get_cmap("tab10")
+        return [cmap(i) for i in range(n)]
+    cmap = plt.get_cmap("tab20")
+    order = list(range(0, 20, 2)) + list(range(1, 20, 2))
+    return [cmap(order[i % 20]) for i in range(n)]
 
 
-def _cdf_axis(ax, df, lv: str, ci: int, methods: list[str], colors: dict, styles: dict, mixed: bool) -> None:
+def method_styles(methods: list[str], baselines: Iterable[str] = ()) -> dict[str, dict]:
+    """A style per method: colour, line style, marker and bar hatch, all cycling with the method's index.
+
+    With 11 methods no two share the (colour, line style, marker) triple, and lines drawn on top
+    of each other still differ in dash pattern and marker. Baselines get hollow markers.
+
+    Returns
+    -------
+    dict
+        ``{method: {"color", "ls", "marker", "hatch", "baseline", "label"}}``.
+    """
+    colors = _colors(max(len(methods), 1))
+    base = set(baselines)
+    return {m: {"color": colors[i], "ls": _LINESTYLES[i % len(_LINESTYLES)], "marker": _MARKERS[i % len(_MARKERS)],
+                "hatch": _HATCHES[(i // len(_LINESTYLES)) % len(_HATCHES)], "baseline": m in base,
+                "label": m + (" (baseline)" if m in base else "")}
+            for i, m in enumerate(methods)}
+
+
+def _line_kw(st: dict) -> dict:
+    """Keyword arguments of ``Axes.plot`` for one method's line: thin, slightly transparent, marked."""
+    return {"color": st["color"], "ls": st["ls"], "marker": st["marker"], "lw": 1.1, "alpha": 0.85, "ms": 4,
+            "mfc": "none" if st["baseline"] else st["color"], "mec": st["color"]}
+
+
+def _legend_outside(fig: Any, styles: dict, kind: str = "line") -> None:
+    """One legend for the whole figure, right of the axes (constrained layout makes room for it)."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles: list[Any]
+    if kind == "bar":
+        handles = [Patch(facecolor=st["color"], hatch=st["hatch"], edgecolor="0.25", label=st["label"])
+                   for st in styles.values()]
+    elif kind == "marker":
+        handles = [Line2D([], [], ls="none", marker=st["marker"], color=st["color"], ms=7,
+                          mfc="none" if st["baseline"] else st["color"], label=st["label"]) for st in styles.values()]
+    else:
+        handles = [Line2D([], [], **{**_line_kw(st), "alpha": 1.0}, label=st["label"]) for st in styles.values()]
+    # centred on the right edge: clear of the (centred, possibly long) title
+    fig.legend(handles=handles, loc="outside right center", fontsize=8, title="method", title_fontsize=8,
+               frameon=False)
+
+
+def _cdf_axis(ax: Any, df: Any, lv: str, ci: int, methods: list[str], styles: dict, mixed: bool) -> None:
     """One panel of the error CDFs: level ``lv``, translation (``ci=0``) or rotation (``ci=1``)."""
     col, label, thr = (("t_err", "translation error", "t_ok"), ("r_err_deg", "rotation error", "r_ok"))[ci]
     drawn = False
-    for m in methods:
+    for k, m in enumerate(methods):
         g = df[(df["method"] == m) & (df["level"] == lv)]
         if g.empty:
             continue
@@ -167,7 +272,10 @@ def _cdf_axis(ax, df, lv: str, ci: int, methods: list[str], colors: dict, styles
         y = np.arange(1, v.size + 1) / v.size
         fin = np.isfinite(v)
         if fin.any():
-            ax.step(np.maximum(v[fin], 1e-6), y[fin], where="post", color=colors[m], ls=styles[m], label=m)
+            n = int(fin.sum())
+            every = max(1, n // 5)  # a few markers per line, staggered so that methods do not stack them
+            ax.step(np.maximum(v[fin], 1e-6), y[fin], where="post", label=styles[m]["label"],
+                    markevery=(k % every, every), **_line_kw(styles[m]))
             drawn = True
     for t in [1.0] if mixed else sorted(set(df.loc[df["level"] == lv, thr])):
         ax.axvline(t, color="grey", lw=0.8, ls=":")
@@ -184,57 +292,69 @@ def _cdf_axis(ax, df, lv: str, ci: int, methods: list[str], colors: dict, styles
     ax.grid(True, which="both", alpha=0.3)
 
 
-def _plot_error_cdf(df, path: Path, levels: list[str], methods: list[str], colors: dict, styles: dict) -> None:
+def _plot_error_cdf(df: Any, path: Path, levels: list[str], methods: list[str], styles: dict,
+                    banner: str | None = None) -> None:
     """Error CDFs per level; with several dataset scales (different thresholds) errors are divided by
     the run's threshold so that the datasets can share one axis (success: below 1)."""
     plt = _plt()
     mixed = df.groupby("dataset")[["t_ok", "r_ok"]].first().drop_duplicates().shape[0] > 1
-    fig, axes = plt.subplots(len(levels), 2, figsize=(12, 3.4 * len(levels)), squeeze=False, layout="constrained")
+    fig, axes = plt.subplots(len(levels), 2, figsize=(13, 3.4 * len(levels)), squeeze=False, layout="constrained")
     for li, lv in enumerate(levels):
         for ci in (0, 1):
-            _cdf_axis(axes[li, ci], df, lv, ci, methods, colors, styles, mixed)
-    axes[0, 1].legend(fontsize=7, loc="lower right", ncol=2)
+            _cdf_axis(axes[li, ci], df, lv, ci, methods, styles, mixed)
+    _legend_outside(fig, styles)
     fig.suptitle(f"{df['study'].iloc[0]}: cumulative error distributions (dotted: success thresholds; "
                  "runs that raised never reach 1)")
-    _save(fig, path)
+    _save(fig, path, banner)
     plt.close(fig)
 
 
-def _plot_success(df, path: Path, success, levels: list[str], methods: list[str], colors: dict,
-                  styles: dict) -> None:
-    """Success rate against the perturbation level, one line per method."""
+def _plot_success(df: Any, path: Path, success: Any, levels: list[str], methods: list[str], styles: dict,
+                  banner: str | None = None) -> None:
+    """Success rate per perturbation level: grouped bars, one per method, labelled with the value."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(8, 4.5), layout="constrained")
+    n = max(len(methods), 1)
+    fig, ax = plt.subplots(figsize=(max(8.0, 1.0 + 0.32 * n * len(levels)), 4.8), layout="constrained")
     x = np.arange(len(levels))
-    for m in methods:
-        ax.plot(x, success.loc[m, levels].to_numpy(float), marker="o", color=colors[m], ls=styles[m], label=m)
+    width = 0.84 / n
+    for k, m in enumerate(methods):
+        st = styles[m]
+        v = success.loc[m, levels].to_numpy(float)
+        bars = ax.bar(x - 0.42 + (k + 0.5) * width, np.nan_to_num(v, nan=0.0), width * 0.92, color=st["color"],
+                      hatch=st["hatch"], edgecolor="0.25", linewidth=0.4, label=st["label"])
+        ax.bar_label(bars, labels=["–" if not np.isfinite(a) else f"{a:.0f}" for a in v], fontsize=7,
+                     rotation=90, padding=1.5)
     ticks = []
     for lv in levels:
         mag = df[df["level"] == lv][["level_translation", "level_rotation_deg"]].drop_duplicates()
         ticks.append(f"{lv}\n" + "\n".join(f"{a:g} m, {b:g} deg" for a, b in mag.to_numpy()))
     ax.set_xticks(x, ticks, fontsize=8)
     ax.set_ylabel("success rate (%)")
-    ax.set_ylim(-2, 102)
-    ax.set_title(f"{df['study'].iloc[0]}: success rate against the initial perturbation")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, ncol=2, loc="lower left")
-    _save(fig, path)
+    ax.set_ylim(0, 112)  # room for the value labels above 100 %
+    ax.set_yticks(np.arange(0, 101, 20))
+    ax.grid(True, axis="y", alpha=0.3)
+    ax.set_axisbelow(True)
+    _legend_outside(fig, styles, "bar")
+    fig.suptitle(f"{df['study'].iloc[0]}: success rate against the initial perturbation")
+    _save(fig, path, banner)
     plt.close(fig)
 
 
-def _plot_time(df, path: Path, success, stats, methods: list[str], colors: dict, styles: dict) -> None:
+def _plot_time(df: Any, path: Path, success: Any, stats: Any, methods: list[str], styles: dict,
+               banner: str | None = None) -> None:
     """Median time per run against the median translation error and against the success rate."""
     plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), layout="constrained")
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.5), layout="constrained")
     drawn = False
     for m in methods:
-        s = stats.loc[m]
+        s, st = stats.loc[m], styles[m]
         if not (np.isfinite(s["median_ms"]) and s["median_ms"] > 0 and np.isfinite(s["t_err_q50"])):
             continue
         drawn = True
-        marker = "s" if styles[m] == "--" else "o"
-        axes[0].scatter(s["median_ms"], max(s["t_err_q50"], 1e-6), color=colors[m], marker=marker, label=m)
-        axes[1].scatter(s["median_ms"], success.loc[m, "all"], color=colors[m], marker=marker, label=m)
+        kw = {"color": st["color"], "marker": st["marker"], "s": 45, "alpha": 0.85, "label": st["label"],
+              "facecolors": "none" if st["baseline"] else st["color"], "edgecolors": st["color"], "linewidths": 1.2}
+        axes[0].scatter(s["median_ms"], max(s["t_err_q50"], 1e-6), **kw)
+        axes[1].scatter(s["median_ms"], success.loc[m, "all"], **kw)
     if drawn:
         axes[0].set_xscale("log")
         axes[0].set_yscale("log")
@@ -245,24 +365,24 @@ def _plot_time(df, path: Path, success, stats, methods: list[str], colors: dict,
     axes[1].set_ylabel("success rate, all levels (%)")
     for ax in axes:
         ax.grid(True, which="both", alpha=0.3)
-    axes[1].legend(fontsize=7, ncol=2, loc="lower left")
-    fig.suptitle(f"{df['study'].iloc[0]}: time against accuracy (squares: baselines)")
-    _save(fig, path)
+    _legend_outside(fig, styles, "marker")
+    fig.suptitle(f"{df['study'].iloc[0]}: time against accuracy (hollow markers: baselines)")
+    _save(fig, path, banner)
     plt.close(fig)
 
 
-def _plots(df, out: Path) -> list[str]:
+def _plots(df: Any, out: Path, banner: str | None = None) -> list[str]:
     levels, methods = _level_order(df), _method_order(df)
-    colors = dict(zip(methods, _colors(len(methods)), strict=True))
-    styles = {m: ("--" if df.loc[df["method"] == m, "method_kind"].iloc[0] == "baseline" else "-") for m in methods}
+    kinds = df.groupby("method", sort=False)["method_kind"].first()
+    styles = method_styles(methods, [m for m in methods if kinds.get(m) == "baseline"])
     success, stats, _ = summary_tables(df)
-    _plot_error_cdf(df, out / "error_cdf.png", levels, methods, colors, styles)
-    _plot_success(df, out / "success_vs_perturbation.png", success, levels, methods, colors, styles)
-    _plot_time(df, out / "time_vs_accuracy.png", success, stats, methods, colors, styles)
+    _plot_error_cdf(df, out / "error_cdf.png", levels, methods, styles, banner)
+    _plot_success(df, out / "success_vs_perturbation.png", success, levels, methods, styles, banner)
+    _plot_time(df, out / "time_vs_accuracy.png", success, stats, methods, styles, banner)
     return ["error_cdf.png", "success_vs_perturbation.png", "time_vs_accuracy.png"]
 
 
-def write_tables(df, out: Path, stem: str) -> None:
+def write_tables(df: Any, out: Path, stem: str) -> None:
     """``<stem>.csv`` and ``<stem>.parquet``, each written whole or not at all."""
     import io
 
@@ -273,7 +393,18 @@ def write_tables(df, out: Path, stem: str) -> None:
     write_atomic(out / f"{stem}.parquet", buf.getvalue())
 
 
-def write_report(df, study, out: str | Path) -> Path:
+def _limit_of(df: Any, limit: int | None) -> int | None:
+    """The run's ``--limit``: the argument, else ``df.attrs["limit"]`` when the runner recorded it."""
+    if limit is None:
+        limit = getattr(df, "attrs", {}).get("limit")
+    return None if limit is None else int(limit)
+
+
+def _banner_lines(banner: str | None, what: str) -> list[str]:
+    return [] if banner is None else [f"**{banner}** ({what}).", ""]
+
+
+def write_report(df: Any, study: Any, out: str | Path, *, limit: int | None = None) -> Path:
     """Write the report of a pairs study into ``out`` (tables, ``summary.md``, ``plots/``).
 
     Parameters
@@ -284,6 +415,9 @@ def write_report(df, study, out: str | Path) -> Path:
         The parsed study (levels, thresholds, description).
     out : path
         Output folder.
+    limit : int, optional
+        The ``--limit`` the study ran with (default ``df.attrs["limit"]`` when present): a reduced
+        run is marked as such at the top of ``summary.md`` and in every figure's title.
 
     Returns
     -------
@@ -291,13 +425,16 @@ def write_report(df, study, out: str | Path) -> Path:
         The summary file.
     """
     out = Path(out)
+    limit = _limit_of(df, limit)
+    banner = reduced_banner(limit)
+    top = _banner_lines(banner, f"at most {limit} pairs per dataset and {limit} initial guesses per level")
     write_tables(df, out, "runs")
     if df.empty:
-        write_atomic(out / "summary.md", f"# Study {study.name}\n\nNo runs.\n")
+        write_atomic(out / "summary.md", "\n".join([*top, f"# Study {study.name}", "", "No runs.", ""]))
         return out / "summary.md"
     success, stats, per_dataset = summary_tables(df)
-    plots = _plots(df, out / "plots")
-    lines = [f"# Study `{study.name}`", ""]
+    plots = _plots(df, out / "plots", banner)
+    lines = [*top, f"# Study `{study.name}`", ""]
     if study.raw.get("description"):
         lines += [str(study.raw["description"]).strip(), ""]
     n_pairs = df.groupby("dataset")["pair"].nunique()
@@ -341,7 +478,10 @@ def write_report(df, study, out: str | Path) -> Path:
         from .verdicts import verdict_markdown, write_roc_plot
 
         lines += verdict_markdown(df)
-        if write_roc_plot(df, out / "plots" / "verification_roc.png", _plt(), _save):
+        def save(fig: Any, path: Path) -> None:
+            _save(fig, path, banner)
+
+        if write_roc_plot(df, out / "plots" / "verification_roc.png", _plt(), save):
             plots.append("verification_roc.png")
     lines += ["## Plots", ""] + [f"![{p}](plots/{p})" for p in plots] + [""]
     write_atomic(out / "summary.md", "\n".join(lines))
@@ -350,25 +490,34 @@ def write_report(df, study, out: str | Path) -> Path:
 
 # ----------------------------------------------------------------------------- sequences
 def trajectory_plot(name: str, reference: np.ndarray, estimates: dict[str, np.ndarray], path: Path,
-                    ref_label: str = "reference") -> None:
-    """Top-down (x, y) trajectories: ``reference`` and each aligned estimate, (N, 3) positions each."""
+                    ref_label: str = "reference", *, banner: str | None = None) -> None:
+    """Top-down (x, y) trajectories: ``reference`` and each aligned estimate, (N, 3) positions each (m).
+
+    The reference is a thick black line; each estimate has its own colour, line style and marker
+    (``method_styles``), thin and slightly transparent so that overlapping ones stay visible, with
+    the legend outside the axes. ``banner`` (a reduced run) heads the title.
+    """
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 6))
-    ax.plot(reference[:, 0], reference[:, 1], color="black", lw=2.0, label=ref_label)
-    for (m, xyz), c in zip(estimates.items(), _colors(max(len(estimates), 1)), strict=False):
-        ax.plot(xyz[:, 0], xyz[:, 1], color=c, lw=1.2, label=m)
-    ax.plot(reference[0, 0], reference[0, 1], "ko")
+    fig, ax = plt.subplots(figsize=(9, 6.5), layout="constrained")
+    ax.plot(reference[:, 0], reference[:, 1], color="black", lw=2.2, alpha=0.8, label=ref_label)
+    styles = method_styles(list(estimates))
+    for k, (m, xyz) in enumerate(estimates.items()):
+        every = max(1, len(xyz) // 12)  # a dozen markers per line, staggered between methods
+        ax.plot(xyz[:, 0], xyz[:, 1], label=m, markevery=((k * every) // max(len(estimates), 1), every),
+                **_line_kw(styles[m]))
+    ax.plot(reference[0, 0], reference[0, 1], "ko", ms=6)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(f"{name}: trajectories, top-down (estimates SE(3)-aligned to the reference)")
-    _save(fig, path)
+    fig.legend(loc="outside right center", fontsize=8, frameon=False)
+    fig.suptitle(f"{name}: trajectories, top-down (estimates SE(3)-aligned to the reference; dot: start)")
+    _save(fig, path, banner)
     plt.close(fig)
 
 
-def write_sequence_report(df, study, out: str | Path, trajectories: dict) -> Path:
+def write_sequence_report(df: Any, study: Any, out: str | Path, trajectories: dict, *,
+                          limit: int | None = None) -> Path:
     """Write the report of a sequence study: tables, ``summary.md`` and top-down trajectory plots.
 
     Parameters
@@ -380,7 +529,11 @@ def write_sequence_report(df, study, out: str | Path, trajectories: dict) -> Pat
     out : path
         Output folder.
     trajectories : dict
-        ``{sequence: (reference_xyz, reference_label, {method: aligned_xyz})}`` for the plots.
+        ``{sequence: (reference_xyz, reference_label, {method: aligned_xyz})}`` for the plots. A
+        sequence's plot is ``plots/trajectory_<safe_name(sequence)>.png``.
+    limit : int, optional
+        The ``--limit`` (frames per sequence) the study ran with (default ``df.attrs["limit"]`` when
+        present): a reduced run is marked at the top of ``summary.md`` and in every figure's title.
 
     Returns
     -------
@@ -388,13 +541,16 @@ def write_sequence_report(df, study, out: str | Path, trajectories: dict) -> Pat
         The summary file.
     """
     out = Path(out)
+    limit = _limit_of(df, limit)
+    banner = reduced_banner(limit)
     write_tables(df, out, "sequences")
-    plots = []
+    plots: list[str] = []
+    used: set[str] = set()
     for name, (ref, label, est) in trajectories.items():
-        fn = f"trajectory_{name}.png"
-        trajectory_plot(name, ref, est, out / "plots" / fn, label)
+        fn = _unique_file(f"trajectory_{safe_name(name)}", ".png", used)
+        trajectory_plot(name, ref, est, out / "plots" / fn, label, banner=banner)
         plots.append(fn)
-    lines = [f"# Sequence study `{study.name}`", ""]
+    lines = [*_banner_lines(banner, f"at most {limit} frames per sequence"), f"# Sequence study `{study.name}`", ""]
     if study.raw.get("description"):
         lines += [str(study.raw["description"]).strip(), ""]
     lines += [
