@@ -10,6 +10,22 @@ import pytest
 DATA = Path(__file__).resolve().parents[1] / "registration" / "resources" / "data"
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _private_caches(tmp_path_factory):
+    """Parsed-log and study caches in a per-session folder, not the user's ~/.cache (subprocesses inherit it)."""
+    import os
+
+    root = tmp_path_factory.mktemp("cache")
+    saved = {k: os.environ.get(k) for k in ("REGISTRATION_CACHE",)}
+    os.environ["REGISTRATION_CACHE"] = str(root)
+    yield root
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
 @pytest.fixture(scope="session")
 def data_dir() -> Path:
     return DATA

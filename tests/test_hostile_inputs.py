@@ -451,3 +451,9 @@ def test_plot_says_what_is_missing(tmp_path):
     p = cli("plot", out, "-o", tmp_path / "p.png")
     assert p.returncode == 0 and (tmp_path / "p.png").exists()
     assert p.stderr.startswith("note: no --source/--target given")
+
+
+def test_bzip2_bomb_named_as_a_log_is_refused(tmp_path):
+    log = tmp_path / "bomb.clf.bz2"
+    log.write_bytes(BOMB.read_bytes())
+    align_bad(tmp_path, f"{log}#0", f"{log}#1", needle="bomb.clf.bz2: .bz2 stream decompresses to more than")

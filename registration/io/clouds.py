@@ -28,7 +28,8 @@ from .compression import WRAPPERS, split_suffixes, wrap
 from .formats import FORMATS, CloudFormat, WriteOptions
 from .limits import check_regular_file, max_points, max_points_limit, read_capped
 
-__all__ = ["check_writable", "cloud_suffixes", "find_format", "load_cloud", "save_cloud", "supported_suffixes", "write_atomic"]
+__all__ = ["check_writable", "cloud_suffixes", "find_format", "load_cloud", "save_cloud", "supported_suffixes",
+           "write_atomic"]
 
 def _stray_selector() -> str:
     """Which formats take a ``#`` selector, from the registry."""

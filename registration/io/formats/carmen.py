@@ -1,37 +1,26 @@
 """One scan of a CARMEN laser log (``FLASER`` lines; Montemerlo et al., CARMEN toolkit).
 
 ``load_cloud("log.clf#N")`` reads scan N (0-based; negative counts from the end) of the log,
-``load_cloud("log.clf#tT")`` the scan whose timestamp is nearest to T seconds. Logs may be stored
-as ``.clf``, ``.clf.bz2`` or ``.clf.gz``. The parser, and the beam geometry a scan becomes a 2D
-cloud with, are in :mod:`registration.io.scans2d`.
+``load_cloud("log.clf#tT")`` the scan whose timestamp is nearest to T seconds, which must be within
+one scan period (the log's median time between scans) of it. Selectors are strict: ``#``,
+``#1.5``, ``#+3``, ``# 3``, ``#tnan``, ``#tinf`` and times outside the log are refused with a
+one-line error naming the file. Logs may be stored as ``.clf``, ``.clf.bz2`` or ``.clf.gz``; each is
+parsed once per process (and cached on disk). The parser, the selector rules and the beam geometry
+a scan becomes a 2D cloud with are in :mod:`registration.io.scans2d`.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
-
-import numpy as np
-
 from ...types import Cloud, RegistrationError
-from ..scans2d import LaserScan, read_carmen, scan_to_cloud
+from ..scans2d import ParsedLog, parse_log, scan_to_cloud
 from . import FORMATS, CloudFormat
 
 __all__ = ["read_carmen_scan"]
 
 
-def _pick(scans: list[LaserScan], path: str, selector: str) -> int:
-    spec = f"{path}#{selector}"
-    try:
-        if selector.startswith("t"):
-            ts = float(selector[1:])
-            i = int(np.argmin([abs(s.timestamp - ts) for s in scans]))
-        else:
-            i = int(selector)
-    except ValueError:
-        raise RegistrationError(f"{spec}: bad scan selector {selector!r} (use #INDEX or #tTIMESTAMP)") from None
-    if not -len(scans) <= i < len(scans):
-        raise RegistrationError(f"{spec}: scan {i} out of range (the log has {len(scans)})")
-    return i
+def _pick(log: ParsedLog, path: str, selector: str) -> int:
+    """The index ``0 <= i < len(log)`` that ``selector`` names (:meth:`ParsedLog.pick`)."""
+    return log.pick(path, selector)
 
 
 def read_carmen_scan(path: str, selector: str | None, max_range: float = 50.0) -> Cloud:
@@ -42,7 +31,8 @@ def read_carmen_scan(path: str, selector: str | None, max_range: float = 50.0) -
     path : str
         The log (``.clf``, ``.clf.bz2``, ``.clf.gz``).
     selector : str or None
-        ``"N"`` (scan number, 0-based) or ``"tT"`` (the scan nearest to T s); required.
+        ``"N"`` (scan number, 0-based, negative from the end) or ``"tT"`` (the scan nearest to T s,
+        within one scan period); required.
     max_range : float
         Ranges at or beyond this (m) are no-returns and dropped.
 
@@ -55,12 +45,13 @@ def read_carmen_scan(path: str, selector: str | None, max_range: float = 50.0) -
     Raises
     ------
     RegistrationError
-        For an unreadable log, no selector, a bad selector, or a scan number out of range.
+        For an unreadable or malformed log, no selector, a bad selector, a scan number out of
+        range or a time no scan is near.
     """
-    scans = read_carmen(Path(path))
+    log = parse_log(path)
     if selector is None:
-        raise RegistrationError(f"{path}: a log holds {len(scans)} scans; pick one as {path}#INDEX")
-    return scan_to_cloud(scans[_pick(scans, path, selector)], max_range=max_range)
+        raise RegistrationError(f"{path}: a log holds {len(log)} scans; pick one as {path}#INDEX")
+    return scan_to_cloud(log.scan(_pick(log, path, selector)), max_range=max_range)
 
 
 FORMATS.register(CloudFormat(

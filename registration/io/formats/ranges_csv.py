@@ -10,7 +10,8 @@ Format (one scan per row; the first line says how to turn ranges into points)::
 radians are accepted too); ``max_range`` (default inf) and ``min_range`` (default 0.01) mark
 no-returns, as do empty, NaN and non-positive entries. Beam ``k`` has bearing
 ``angle_min + k * angle_increment`` in the sensor frame (x forward, y left), the convention of ROS
-``sensor_msgs/LaserScan``. ``load_cloud("scans.csv#N")`` picks row N; a file of one row needs no
+``sensor_msgs/LaserScan``. ``load_cloud("scans.csv#N")`` picks row N (0-based, negative from the
+end; a plain decimal integer: ``#``, ``#1.5``, ``#+3`` are refused); a file of one row needs no
 selector. The file shares ``.csv`` with plain point tables (:mod:`.text`): the ``# ranges`` first
 line tells them apart.
 """
@@ -23,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ...types import Cloud, RegistrationError
+from ..scans2d import parse_scan_index
 from . import FORMATS, CloudFormat
 
 __all__ = ["MAGIC", "is_ranges_csv", "read_ranges_csv"]
@@ -87,6 +89,8 @@ def read_ranges_csv(path: str | Path, row: int | None = None) -> Cloud:
     """
     p = Path(path)
     lines = [ln for ln in p.read_text(errors="replace").splitlines() if ln.strip()]
+    if not lines:
+        raise RegistrationError(f"{p}: empty file (expected a '{MAGIC} ...' header line)")
     spec = _header(lines[0], p)
     rows = [ln for ln in lines[1:] if not ln.lstrip().startswith("#")]
     if not rows:
@@ -114,10 +118,10 @@ def read_ranges_csv(path: str | Path, row: int | None = None) -> Cloud:
 
 def _read(path: str, selector: str | None, max_range: float = 50.0) -> Cloud:
     """``load_cloud``'s entry: ``selector`` is the row; ``max_range`` is the file's own, not this one."""
-    try:
-        row = None if selector is None else int(selector)
-    except ValueError:
-        raise RegistrationError(f"{path}#{selector}: bad scan selector {selector!r} (use #ROW)") from None
+    row = None if selector is None else parse_scan_index(selector)
+    if selector is not None and row is None:  # int() would take "+3", " 3 " and "1_0"
+        what = "empty scan selector" if selector == "" else f"bad scan selector {selector!r}"
+        raise RegistrationError(f"{path}#{selector}: {what} (use #ROW, e.g. #0 or #-1)")
     return read_ranges_csv(Path(path), row)
 
 
