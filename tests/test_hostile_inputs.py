@@ -198,6 +198,7 @@ CONFIGS = [
     ("list_kernel.yaml", b"kernel: [huber]\n", "kernel"),
     ("list_section.yaml", b"quality: [1, 2]\n", "quality"),
     ("alias_bomb.yaml", _bomb_yaml().encode(), "alias bomb"),
+    ("recursive.yaml", b"a: &a [1, *a]\n", "refers to its own anchor"),
     ("deep.yaml", b"a: " + b"[" * 5000 + b"]" * 5000 + b"\n", "deep.yaml"),
     ("scalar.yaml", b"just a string\n", "mapping"),
     ("tabs.yaml", b"variant:\tpoint_to_point\n\t- x\n", "not valid YAML"),

@@ -87,32 +87,45 @@ MAX_YAML_NODES = 200_000
 """Largest number of values a YAML document may expand to once its aliases are followed."""
 
 
-def _check_expansion(root: yaml.Node | None, p: Path, error: type[RegistrationError]) -> None:
-    """Refuse a document that expands past :data:`MAX_YAML_NODES` (a "billion laughs" alias bomb).
+def _yaml_children(node: yaml.Node) -> list[yaml.Node]:
+    if isinstance(node, yaml.MappingNode):
+        return [x for kv in node.value for x in kv]
+    if isinstance(node, yaml.SequenceNode):
+        return list(node.value)
+    return []
 
-    PyYAML shares an aliased node rather than copying it, so loading is cheap; what explodes is
-    anything that walks the result (validation, hashing, JSON). The expanded size is counted on
-    the node graph with one memo per node, in time linear in the document.
+
+def _check_expansion(root: yaml.Node | None, p: Path, error: type[RegistrationError]) -> None:
+    """Refuse a document that expands past :data:`MAX_YAML_NODES` values, or refers to itself.
+
+    PyYAML builds a "billion laughs" document cheaply -- every alias is the same Python object --
+    and what explodes is anything that walks the result as a tree (validation, the studies' spec
+    hashes, JSON): 9 levels of 9 aliases are 9^9 values. The node graph is measured before
+    anything is built: the expanded size of every node once (by identity), with an explicit
+    stack; a node that is its own ancestor (``&a [*a]``) is a cycle.
     """
     if root is None:
         return
-    memo: dict[int, int] = {}
+    sizes: dict[int, int] = {}
+    open_nodes: set[int] = set()
     stack: list[tuple[yaml.Node, bool]] = [(root, False)]
     while stack:
-        node, done = stack.pop()
-        key = id(node)
-        if key in memo and not done:
+        node, closing = stack.pop()
+        nid = id(node)
+        if closing:
+            open_nodes.discard(nid)
+            sizes[nid] = 1 + sum(sizes[id(c)] for c in _yaml_children(node))
+            if sizes[nid] > MAX_YAML_NODES:
+                raise error(f"{p}: expands to more than {MAX_YAML_NODES:,} values through its aliases "
+                            f"(an alias bomb?); refused")
             continue
-        children = ([c for kv in node.value for c in kv] if isinstance(node, yaml.MappingNode)
-                    else list(node.value) if isinstance(node, yaml.SequenceNode) else [])
-        if done:
-            memo[key] = min(1 + sum(memo[id(c)] for c in children), MAX_YAML_NODES + 1)
+        if nid in sizes:
             continue
+        if nid in open_nodes:
+            raise error(f"{p}: a YAML alias refers to its own anchor (a recursive document); refused")
+        open_nodes.add(nid)
         stack.append((node, True))
-        stack.extend((c, False) for c in children if id(c) not in memo)
-    if memo[id(root)] > MAX_YAML_NODES:
-        raise error(f"{p}: expands to more than {MAX_YAML_NODES:,} values through its aliases "
-                    f"(an alias bomb?); refused")
+        stack.extend((c, False) for c in _yaml_children(node) if id(c) not in sizes)
 
 
 def _check_keys(data: object, p: Path, error: type[RegistrationError], where: tuple) -> None:

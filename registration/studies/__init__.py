@@ -13,14 +13,33 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .engine import TIMING_COLUMNS, StudyError
+from .engine import TIMING_COLUMNS, StudyError, safe_name
 from .schema import Study, load_study
 
-__all__ = ["TIMING_COLUMNS", "StudyError", "load_study", "run_study", "run_sequence"]
+__all__ = ["TIMING_COLUMNS", "StudyError", "default_output", "load_study", "run_study", "run_sequence", "safe_name"]
+
+
+def default_output(study_name: str) -> Path:
+    """The default output folder of a study: ``study-results/<name>`` under the current directory.
+
+    Not ``docs/studies/<name>``, where the committed full reports live: a quick reduced run must not
+    land on them. The name is made one safe path component first (``safe_name``).
+
+    Parameters
+    ----------
+    study_name : str
+        The study's name (``Study.name``).
+
+    Returns
+    -------
+    Path
+        A relative path.
+    """
+    return Path("study-results") / safe_name(study_name)
 
 
 def _output(study: Study, output_dir) -> Path:
-    return Path(output_dir) if output_dir is not None else Path("docs") / "studies" / study.name
+    return Path(output_dir) if output_dir is not None else default_output(study.name)
 
 
 def run_study(study_yaml, output_dir=None, limit: int | None = None, workers: int | None = None,
@@ -33,10 +52,12 @@ def run_study(study_yaml, output_dir=None, limit: int | None = None, workers: in
         The study file, or the name of a bundled study (``aces_2d``).
     output_dir : path, optional
         Where ``runs.jsonl``, the tables, ``summary.md`` and the plots go (default:
-        ``docs/studies/<name>`` under the current directory).
+        ``default_output(name)``, ``study-results/<name>`` under the current directory). One study
+        at a time writes a folder (a second one fails at once).
     limit : int, optional
         A reduced study: at most ``limit`` pairs per dataset and samples per level (sequence
-        studies: at most ``limit`` frames per sequence).
+        studies: at most ``limit`` frames per sequence). Refused into a folder that holds runs of
+        the fuller study that the reduced one leaves out (its report would replace theirs).
     workers : int, optional
         Local worker processes (default: the CPU count; 1: in this process).
     scheduler : str, optional
@@ -49,6 +70,12 @@ def run_study(study_yaml, output_dir=None, limit: int | None = None, workers: in
     pandas.DataFrame
         One row per run, sorted; ``df.attrs`` holds ``executed`` (runs run by this call) and
         ``reused`` (runs found in the results file).
+
+    Raises
+    ------
+    StudyError
+        An invalid study file; another study writing ``output_dir``; a reduced run into a fuller
+        run's folder.
 
     Notes
     -----
@@ -78,7 +105,7 @@ def run_sequence(study_yaml, output_dir=None, limit: int | None = None, workers:
     study_yaml : path or str
         A study file with ``kind: sequence`` (or a bundled study's name).
     output_dir : path, optional
-        Output folder (default ``docs/studies/<name>``).
+        Output folder (default ``default_output(name)``).
     limit : int, optional
         At most ``limit`` frames per sequence.
     workers, scheduler, progress

@@ -37,7 +37,7 @@ from ..quality.verify import SIGNALS
 from ..types import RegistrationError
 from .baselines import open3d_evaluation, orthonormalize, run_baseline
 from .datasets import load_pair, pair_ids
-from .engine import StudyError, resume_and_execute, rows_to_frame, spec_hash
+from .engine import StudyError, output_lock, resume_and_execute, rows_to_frame, spec_hash
 from .perturb import Level, parse_levels, perturbation, run_seed
 
 if TYPE_CHECKING:
@@ -45,6 +45,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "BOOL_COLUMNS",
+    "REQUIRED_COLUMNS",
     "base_row",
     "dataset_levels",
     "diagnose_at",
@@ -55,6 +56,11 @@ __all__ = [
     "our_config",
     "run_pairs",
 ]
+
+REQUIRED_COLUMNS = ("study", "dataset", "pair", "level", "sample", "method", "status", "error", "t_err", "r_err_deg",
+                    "success")
+"""Columns every row has had since the first results files: a results line without them is not a row
+(skipped, its run redone). Columns added later (``global_*``) are not required, so that older files resume."""
 
 BOOL_COLUMNS = ("converged", "quality_passed", "own_quality_passed", "success", "gates_passed", "global_ambiguous",
                 "global_unambiguous_passed")
@@ -391,14 +397,22 @@ def run_pairs(study: Study, output_dir: str | Path, limit: int | None = None, wo
     -------
     pandas.DataFrame
         One row per run, sorted; ``df.attrs`` holds ``executed`` and ``reused``.
+
+    Raises
+    ------
+    StudyError
+        When another study is writing ``output_dir``, or a reduced run (``limit``) would overwrite
+        the report of a fuller one there.
     """
     from .report import write_report
 
     out = Path(output_dir)
     specs = expand_runs(study, limit)
-    rows, n_done, n_todo = resume_and_execute(specs, execute_run, out, workers, scheduler, progress, study.name,
-                                              empty_row=base_row)
-    df = rows_to_frame(rows, BOOL_COLUMNS)
-    df.attrs.update(executed=n_todo, reused=n_done)
-    write_report(df, study, out)
+    with output_lock(out):  # held until the report is written: one study per folder
+        rows, n_done, n_todo = resume_and_execute(
+            specs, execute_run, out, workers, scheduler, progress, study.name, empty_row=base_row,
+            required=REQUIRED_COLUMNS, fuller=None if limit is None else expand_runs(study, None))
+        df = rows_to_frame(rows, BOOL_COLUMNS)
+        df.attrs.update(executed=n_todo, reused=n_done)
+        write_report(df, study, out, limit=limit)
     return df

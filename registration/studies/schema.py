@@ -25,6 +25,10 @@ A study is a YAML file (``registration/resources/studies/*.yaml``)::
 A method may also name ``datasets: [patterns]`` to run on those only, or ``skip: true`` in a
 ``by_dataset`` entry. Top-level keys starting with ``x-`` are ignored (they hold YAML anchors).
 
+Names (the study's, every dataset's and method's) become folder and file names: letters, digits
+and ``-_.``, not starting with ``.``, no ``..``. A file whose YAML aliases expand to more than
+``registration.config.load.MAX_YAML_NODES`` values (a "billion laughs") is refused before it is built.
+
 Every mapping is checked against its model (``extra="forbid"``): an unknown key, a missing one, a
 wrong type or an unknown ``kind`` fails with the key's path, in one line, as the configurations
 do (``registration.config.load.validation_message``): ``datasets.1.voxel_size: Input should be a
@@ -115,14 +119,17 @@ class _Strict(BaseModel):
 
 
 def _check_name(v: str) -> str:
-    if not v or "|" in v:
-        raise PydanticCustomError("bad_name", "a name is a non-empty string without '|', not {name}",
-                                  {"name": repr(v)})
+    # a name becomes a folder or file name (output folder, trajectories, plots, the simulation cache):
+    # one path component that cannot climb out (no "/", no ".."), and no "|" (run ids' separator)
+    if not v or v.startswith(".") or ".." in v or not all(c.isalnum() or c in "-_." for c in v):
+        raise PydanticCustomError(
+            "bad_name", "a name is letters, digits and -_. (not starting with '.', no '..'), not {name}",
+            {"name": repr(v)})
     return v
 
 
 Name = Annotated[str, AfterValidator(_check_name)]
-"""A dataset or method name: it goes into run ids, whose parts are separated by ``|``."""
+"""A study, dataset or method name: it goes into run ids (parts separated by ``|``) and into paths."""
 
 
 def _unique_names(items: list) -> list:
@@ -340,7 +347,7 @@ SequenceDataset = Annotated[CarmenDataset | FolderDataset, _by_kind(SEQUENCE_DAT
 
 # ----------------------------------------------------------------------------- the file
 class _StudyFile(_Strict):
-    name: str | None = Field(None, description="Output folder name (default: the file's stem).")
+    name: Name | None = Field(None, description="Output folder name (default: the file's stem).")
     description: str | None = None
     seed: int = Field(0, description="Base seed of every initial guess.")
     samples: int = Field(5, ge=1, description="Initial guesses per pair and level.")
@@ -447,6 +454,8 @@ def study_path(path: str | Path) -> Path:
 
 
 def _read(p: Path) -> dict:
+    # read_yaml_mapping refuses alias bombs and recursive documents before anything is built: the
+    # models accept free-form values (options, diagnostics) that json.dumps would then expand
     return read_yaml_mapping(p, "a study file holds a mapping", StudyError)
 
 

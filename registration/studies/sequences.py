@@ -31,7 +31,9 @@ run scan-to-scan like ours.
 Every run writes ``trajectories/<sequence>/<method>.kitti`` and ``.tum`` (and the reference's) in the
 output folder, each whole or not at all (temporary file + rename), with evo's own writers; metrics
 are evo's: APE (translation, after ``PosePath3D.align``, SE(3) Umeyama without scale) and RPE
-(translation and rotation angle, ``delta`` metres along the reference, all pairs).
+(translation and rotation angle, ``delta`` metres along the reference, all pairs). Where the
+alignment is not defined (a straight-line reference: the rotation about the line is free) the
+ATE columns are NaN and ``ate_note`` says why; the RPE needs no alignment and is kept.
 """
 
 from __future__ import annotations
@@ -57,15 +59,20 @@ from ..io import cloud_suffixes, load_cloud, read_carmen, read_relations, save_c
 from ..types import Cloud, RegistrationError
 from .baselines import kiss_config, lift_points, lift_pose, orthonormalize, project_pose, run_baseline
 from .datasets import prepare, resolve_path
-from .engine import StudyError, resume_and_execute, spec_hash
+from .engine import StudyError, output_lock, resume_and_execute, safe_name, spec_hash
 from .pairs import method_for, our_config
 
 if TYPE_CHECKING:
     from .schema import Study
 
-__all__ = ["Sequence", "ensure_sequence_data", "execute_sequence_run", "expand_sequence_runs", "load_sequence",
-           "run_sequences", "scan_to_scan", "simulate_sequence", "trajectory_metrics", "write_trajectory"]
+__all__ = ["REQUIRED_COLUMNS", "Sequence", "ensure_sequence_data", "execute_sequence_run", "expand_sequence_runs",
+           "load_sequence", "run_sequences", "scan_to_scan", "simulate_sequence", "trajectory_metrics",
+           "write_trajectory"]
 
+
+
+REQUIRED_COLUMNS = ("study", "sequence", "method", "status", "error", "frames", "poses", "stamps")
+"""Columns every sequence row has had: a results line without them is not a row (skipped, its run redone)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -167,7 +174,7 @@ def _sim_folder(spec: dict) -> Path:
     sim = spec.get("simulate") or {}
     key = hashlib.sha256(json.dumps(sim, sort_keys=True).encode()).hexdigest()[:12]
     root = Path(os.environ.get("REGISTRATION_STUDY_CACHE", Path.home() / ".cache" / "registration-studies"))
-    return root / f"{spec['name']}-{key}"
+    return root / f"{safe_name(spec['name'])}-{key}"  # a name is never a path (the schema refuses such names)
 
 
 def _frame_files(folder: Path) -> list[Path]:
@@ -369,22 +376,33 @@ def trajectory_metrics(
     -------
     dict
         ``ate_rmse``, ``ate_mean``, ``ate_median``, ``ate_max`` (m), ``rpe_trans_mean`` (m),
-        ``rpe_trans_pct`` (% of ``rpe_delta``), ``rpe_rot_deg_mean``, ``rpe_pairs``, ``path_length`` (m).
+        ``rpe_trans_pct`` (% of ``rpe_delta``), ``rpe_rot_deg_mean``, ``rpe_pairs``, ``path_length`` (m),
+        as floats, and ``ate_note``: empty, or why the ATE is NaN -- the alignment is not defined
+        (Umeyama's covariance is degenerate: a straight-line or motionless reference or estimate,
+        about which the rotation is free).
     (N, 3) array
-        The aligned estimate's positions (for plots).
+        The aligned estimate's positions (for plots); the estimate as it is when it cannot be aligned.
     """
     from evo.core import metrics
     from evo.core.filters import FilterException
+    from evo.core.geometry import GeometryException
 
     ref = _evo_trajectory(reference, stamps)
     est = _evo_trajectory(estimate, stamps)
     aligned = copy.deepcopy(est)
-    aligned.align(ref, correct_scale=False)
-    ape = metrics.APE(metrics.PoseRelation.translation_part)
-    ape.process_data((ref, aligned))
-    st = ape.get_all_statistics()
-    out = {"ate_rmse": st["rmse"], "ate_mean": st["mean"], "ate_median": st["median"], "ate_max": st["max"],
-           "path_length": float(ref.path_length), "rpe_delta_m": float(rpe_delta)}
+    nan = float("nan")
+    out: dict = {"path_length": float(ref.path_length), "rpe_delta_m": float(rpe_delta)}
+    try:
+        aligned.align(ref, correct_scale=False)
+    except (GeometryException, np.linalg.LinAlgError) as exc:
+        aligned = est
+        out.update(ate_rmse=nan, ate_mean=nan, ate_median=nan, ate_max=nan, ate_note=_alignment_note(ref, est, exc))
+    else:
+        ape = metrics.APE(metrics.PoseRelation.translation_part)
+        ape.process_data((ref, aligned))
+        st = ape.get_all_statistics()
+        out.update(ate_rmse=st["rmse"], ate_mean=st["mean"], ate_median=st["median"], ate_max=st["max"],
+                   ate_note="")
     try:
         rt = metrics.RPE(metrics.PoseRelation.translation_part, delta=float(rpe_delta),
                          delta_unit=metrics.Unit.meters, all_pairs=True, pairs_from_reference=True)
@@ -399,7 +417,24 @@ def trajectory_metrics(
     except (FilterException, metrics.MetricsException):
         out.update(rpe_trans_mean=float("nan"), rpe_rot_deg_mean=float("nan"), rpe_pairs=0,
                    rpe_trans_pct=float("nan"))
-    return {k: float(v) for k, v in out.items()}, aligned.positions_xyz
+    return {k: v if k == "ate_note" else float(v) for k, v in out.items()}, aligned.positions_xyz
+
+
+def _alignment_note(ref, est, exc: Exception) -> str:
+    """Why the ATE alignment failed: a straight-line (or motionless) trajectory, or evo's message."""
+
+    def straight(traj) -> bool:  # Umeyama needs both position sets to span a plane
+        xyz = np.asarray(traj.positions_xyz, float)
+        if len(xyz) < 3:
+            return True
+        sv = np.linalg.svd(xyz - xyz.mean(axis=0), compute_uv=False)
+        return bool(sv[1] <= max(1e-12, 1e-9 * sv[0]))
+
+    if straight(ref):
+        return "alignment degenerate: straight-line trajectory"
+    if straight(est):
+        return "alignment degenerate: straight-line estimate"
+    return f"alignment failed: {type(exc).__name__}: {exc}".splitlines()[0]
 
 
 def base_row(spec: dict) -> dict:
@@ -409,7 +444,7 @@ def base_row(spec: dict) -> dict:
             "method": m["name"], "method_kind": "baseline" if "baseline" in m else "ours", "order": spec["order"],
             "status": "ok", "error": "", "frames": 0, "dim": 0, "fps": float("nan"), "time_s": float("nan"),
             "n_failed": 0, "median_iterations": float("nan"), "reference": "", "n_relations": 0,
-            "rel_t_err_mean": float("nan"), "rel_r_err_mean": float("nan"), "poses": [], "stamps": []}
+            "rel_t_err_mean": float("nan"), "rel_r_err_mean": float("nan"), "ate_note": "", "poses": [], "stamps": []}
 
 
 def execute_sequence_run(spec: dict) -> dict:
@@ -451,7 +486,11 @@ def execute_sequence_run(spec: dict) -> dict:
     row["median_iterations"] = float(np.median(its)) if its else float("nan")
     row["n_failed"] = stats.pop("n_failed")
     row.update({k: float(v) for k, v in stats.items()})
-    metrics_, _ = trajectory_metrics(seq.reference, poses, seq.timestamps, float(spec.get("rpe_delta", 1.0)))
+    try:
+        metrics_, _ = trajectory_metrics(seq.reference, poses, seq.timestamps, float(spec.get("rpe_delta", 1.0)))
+    except Exception as exc:  # a metric evo cannot compute fails this run, not the study
+        row.update(status="error", error=f"metrics: {type(exc).__name__}: {exc}".splitlines()[0])
+        return row
     row.update(metrics_)
     if seq.relations:
         errs = [pose_error(lie.inverse(poses[i]) @ poses[j], T) for i, j, T in seq.relations]
@@ -497,8 +536,7 @@ def write_trajectory(stem: str | Path, poses: list, stamps) -> tuple[Path, Path]
     return kitti, tum
 
 
-def _safe(name: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+_safe = safe_name  # every name that becomes a path goes through it
 
 
 def expand_sequence_runs(study: Study, limit: int | None = None, ensure_data: bool = True) -> list[dict]:
@@ -587,6 +625,12 @@ def run_sequences(study: Study, output_dir: str | Path, limit: int | None = None
     pandas.DataFrame
         One row per (sequence, method), sorted, without the poses; ``attrs`` holds ``executed`` and
         ``reused``.
+
+    Raises
+    ------
+    StudyError
+        For a pairs study; when another study is writing ``output_dir``; or when a reduced run
+        (``limit``) would overwrite the report of a fuller one there.
     """
     import pandas as pd
 
@@ -595,12 +639,15 @@ def run_sequences(study: Study, output_dir: str | Path, limit: int | None = None
     if study.kind != "sequence":
         raise StudyError(f"{study.path}: not a sequence study (kind: {study.kind})")
     out = Path(output_dir)
-    specs = expand_sequence_runs(study, limit)
-    rows, n_done, n_todo = resume_and_execute(specs, execute_sequence_run, out, workers, scheduler, progress,
-                                              study.name, empty_row=base_row)
-    rows.sort(key=lambda r: tuple(r["order"]))
-    plots = _write_trajectories(rows, specs, out, limit)
-    df = pd.DataFrame([{k: v for k, v in r.items() if k not in ("poses", "stamps", "order")} for r in rows])
-    df.attrs.update(executed=n_todo, reused=n_done)
-    write_sequence_report(df, study, out, plots)
+    with output_lock(out):  # held until the trajectories and the report are written: one study per folder
+        specs = expand_sequence_runs(study, limit)
+        fuller = None if limit is None else expand_sequence_runs(study, None, ensure_data=False)
+        rows, n_done, n_todo = resume_and_execute(specs, execute_sequence_run, out, workers, scheduler, progress,
+                                                  study.name, empty_row=base_row, required=REQUIRED_COLUMNS,
+                                                  fuller=fuller)
+        rows.sort(key=lambda r: tuple(r["order"]))
+        plots = _write_trajectories(rows, specs, out, limit)
+        df = pd.DataFrame([{k: v for k, v in r.items() if k not in ("poses", "stamps", "order")} for r in rows])
+        df.attrs.update(executed=n_todo, reused=n_done)
+        write_sequence_report(df, study, out, plots, limit=limit)
     return df
