@@ -56,8 +56,10 @@ def _main_options(
     import warnings
 
     # numpy's floating-point RuntimeWarnings (overflow, 0/0 on a degenerate input) would print
-    # before the one-line error or result: every such case is checked and reported by name instead
-    warnings.filterwarnings("ignore", category=RuntimeWarning)
+    # before the one-line error or result: the cases we know are checked and reported by name.
+    # REGISTRATION_SHOW_WARNINGS=1 keeps them (the hostile-input tests do, to catch new ones).
+    if os.environ.get("REGISTRATION_SHOW_WARNINGS", "") in ("", "0"):
+        warnings.filterwarnings("ignore", category=RuntimeWarning)
 
 
 def _global_names() -> tuple[str, ...]:

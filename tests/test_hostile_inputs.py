@@ -33,7 +33,8 @@ def _limit_memory() -> None:  # preexec_fn of the child
 
 
 def cli(*args, cap: int | None = CAP, cwd=None, env_extra=None, timeout=120):
-    env = {**os.environ, "PYTHONWARNINGS": "default"}  # a stray warning must show up, not be hidden
+    # a stray warning must show up (and break the one-line contract), not be hidden by the CLI's filter
+    env = {**os.environ, "PYTHONWARNINGS": "default", "REGISTRATION_SHOW_WARNINGS": "1"}
     if cap is not None:
         env["REGISTRATION_MAX_POINTS"] = str(cap)
     env.update(env_extra or {})
@@ -91,23 +92,33 @@ def test_gz_and_xz_bombs_are_refused(tmp_path, wrapper):
     align_bad(tmp_path, bomb, needle=f"bomb.xyz.{wrapper}: .{wrapper} stream decompresses to more than")
 
 
-def test_bomb_peak_memory_is_at_most_twice_the_budget(tmp_path):
-    """Peak resident memory of reading the 10 GiB bomb, over the process's footprint before the read."""
+@pytest.mark.parametrize("kind", ["bz2-10GiB", "gz", "xz", "npy-header"])
+def test_bomb_peak_memory_is_at_most_twice_the_budget(tmp_path, kind):
+    """Peak resident memory of reading a bomb, over the process's footprint before the read."""
+    if kind == "bz2-10GiB":
+        bomb = BOMB
+    elif kind == "npy-header":
+        bomb = tmp_path / "huge.npy"
+        with open(bomb, "wb") as fh:
+            np.lib.format.write_array_header_1_0(fh, {"descr": "<f8", "fortran_order": False, "shape": (10**9, 3)})
+            fh.write(b"\0" * 96)
+    else:
+        bomb = _zeros_bomb(tmp_path / f"bomb.xyz.{kind}", kind, 200 << 20)  # 200 MB unpacked, 3x the budget
     code = (
         "import resource, sys\n"
         "from registration.io import load_cloud\n"
         "from registration.types import RegistrationError\n"
-        "import numpy, scipy.spatial\n"
         "load_cloud(sys.argv[2])\n"  # warm the reader's imports on a small file first
         "base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
-        "try:\n    load_cloud(sys.argv[1])\nexcept RegistrationError:\n    pass\n"
+        "try:\n    load_cloud(sys.argv[1])\nexcept RegistrationError as exc:\n    print(exc)\n"
         "print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base) * 1024)\n"
     )
     env = {**os.environ, "REGISTRATION_MAX_POINTS": str(CAP)}
-    p = subprocess.run([sys.executable, "-c", code, str(BOMB), str(GOOD)], capture_output=True, text=True,
+    p = subprocess.run([sys.executable, "-c", code, str(bomb), str(GOOD)], capture_output=True, text=True,
                        env=env, timeout=120, preexec_fn=_limit_memory)
     assert p.returncode == 0, p.stderr
-    grew = int(p.stdout.split()[-1])
+    message, grew = p.stdout.splitlines()[-2], int(p.stdout.split()[-1])
+    assert bomb.name in message
     budget = CAP * 64
     assert grew <= 2 * budget, f"peak grew {grew / 1e6:.1f} MB for a {budget / 1e6:.0f} MB budget"
 

@@ -392,9 +392,9 @@ def test_names_are_sanitised_wherever_they_become_paths(tmp_path, monkeypatch):
     outside = [p for p in made if not (p.is_relative_to(tmp_path / "out") or p.is_relative_to(tmp_path / "cache"))]
     assert outside == [path], outside
     cached = [p.name for p in (tmp_path / "cache").iterdir()]
-    assert len(cached) == 1 and cached[0].startswith("_.._.._evil-"), cached
-    traj = tmp_path / "out" / "trajectories" / "_.._.._evil"
-    assert (traj / "_.._.._evil-method.kitti").is_file() and (traj / "reference.tum").is_file()
+    assert len(cached) == 1 and cached[0].startswith("______evil-"), cached
+    traj = tmp_path / "out" / "trajectories" / "______evil"
+    assert (traj / "______evil-method.kitti").is_file() and (traj / "reference.tum").is_file()
     assert not list(tmp_path.parent.glob("evil*"))
 
 
@@ -411,7 +411,7 @@ def test_the_default_output_is_study_results_and_not_docs(tmp_path, monkeypatch,
 
     assert "default_output" in studies.__all__
     assert default_output("aces_2d") == Path("study-results") / "aces_2d"
-    assert default_output("../../x") == Path("study-results") / "_.._.._x"
+    assert default_output("../../x") == Path("study-results") / "______x"
     path, full, _ = uninterrupted
     monkeypatch.chdir(tmp_path)
     df = run_study(path, None, limit=1, workers=1, progress=False)

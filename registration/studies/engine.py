@@ -52,6 +52,7 @@ import contextlib
 import hashlib
 import json
 import os
+import re
 import sys
 import threading
 import time
@@ -104,16 +105,20 @@ def spec_hash(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def safe_name(name: str) -> str:
+def safe_name(name: object) -> str:
     """``name`` as one safe path component: the folder or file name a study, dataset or method gets.
 
-    Letters, digits and ``-_.`` are kept, anything else (``/``, backslashes, spaces, ...) becomes ``_``;
-    a leading ``.`` is prefixed with ``_`` (so neither ``..`` nor a hidden file), and an empty name
-    is ``_``. The schema only accepts names that this leaves unchanged; it is applied anyway
-    wherever a name becomes a path.
+    ASCII letters, digits, ``-``, ``_`` and ``.`` are kept, every other character becomes ``_``;
+    runs of dots (``..``) and a leading dot become ``_`` too, so ``../../x`` is ``______x`` and no
+    name is hidden or reaches a parent folder. Empty names become ``_``; at most 120 characters.
+    The schema only accepts names that this leaves unchanged; it is applied anyway wherever a
+    name becomes a path (report files, trajectories, the simulation cache).
     """
-    out = "".join(c if c.isalnum() or c in "-_." else "_" for c in str(name))
-    return "_" + out if not out or out.startswith(".") else out
+    s = re.sub(r"[^A-Za-z0-9._-]", "_", str(name))
+    s = re.sub(r"\.{2,}", lambda m: "_" * len(m.group()), s)
+    if s.startswith("."):
+        s = "_" + s[1:]
+    return s[:120] or "_"
 
 
 # ----------------------------------------------------------------------------- results file

@@ -26,7 +26,6 @@ every method after the SE(3) alignment evo applies for the ATE, and the referenc
 
 from __future__ import annotations
 
-import re
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -34,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from ..io import write_atomic
+from .engine import safe_name
 
 __all__ = ["summary_tables", "write_report", "write_sequence_report", "QUANTILES", "method_styles",
            "reduced_banner", "safe_name", "trajectory_plot"]
@@ -145,30 +145,6 @@ def _md_table(frame: Any, index_name: str, digits: int = 3, pct: bool = False) -
 def reduced_banner(limit: int | None) -> str | None:
     """The marker of a reduced run (``--limit N``), None for a full one."""
     return None if limit is None else f"REDUCED RUN (--limit {int(limit)}): not the full study"
-
-
-def safe_name(name: object) -> str:
-    """``name`` as a file-name component that stays inside its folder.
-
-    Letters, digits, ``-``, ``_`` and ``.`` are kept, every other character becomes ``_``; runs of
-    dots (``..``) and a leading dot become ``_`` too, so that ``../../x`` is ``______x`` and no name
-    is hidden or reaches a parent folder. Empty names become ``_``; at most 120 characters.
-
-    Parameters
-    ----------
-    name : str
-        A study, dataset, method or sequence name.
-
-    Returns
-    -------
-    str
-        The sanitised name (never empty, never ``.`` / ``..``, no path separator).
-    """
-    s = re.sub(r"[^A-Za-z0-9._-]", "_", str(name))
-    s = re.sub(r"\.{2,}", lambda m: "_" * len(m.group()), s)
-    if s.startswith("."):
-        s = "_" + s[1:]
-    return s[:120] or "_"
 
 
 def _unique_file(stem: str, suffix: str, used: set[str]) -> str:

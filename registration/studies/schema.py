@@ -121,9 +121,9 @@ class _Strict(BaseModel):
 def _check_name(v: str) -> str:
     # a name becomes a folder or file name (output folder, trajectories, plots, the simulation cache):
     # one path component that cannot climb out (no "/", no ".."), and no "|" (run ids' separator)
-    if not v or v.startswith(".") or ".." in v or not all(c.isalnum() or c in "-_." for c in v):
+    if not v or v.startswith(".") or ".." in v or not all((c.isascii() and c.isalnum()) or c in "-_." for c in v):
         raise PydanticCustomError(
-            "bad_name", "a name is letters, digits and -_. (not starting with '.', no '..'), not {name}",
+            "bad_name", "a name is letters, digits and -_. (ASCII, not starting with '.', no '..'), not {name}",
             {"name": repr(v)})
     return v
 
