@@ -285,7 +285,8 @@ def test_a_straight_line_sequence_is_recorded_and_the_study_goes_on(line_study, 
     assert np.isfinite(line["rpe_trans_mean"]) and line["rpe_trans_mean"] < 0.05
     assert curve["ate_note"] == "" and curve["ate_rmse"] < 0.05
     assert (tmp_path / "out" / "trajectories" / "line" / "ours.kitti").is_file()
-    assert (tmp_path / "out" / "summary.md").is_file()
+    summary = (tmp_path / "out" / "summary.md").read_text()
+    assert "ATE not computable: alignment degenerate: straight-line trajectory" in summary
 
 
 # ----------------------------------------------------------------------------- 5. YAML alias bomb

@@ -492,6 +492,12 @@ def trajectory_plot(name: str, reference: np.ndarray, estimates: dict[str, np.nd
     plt.close(fig)
 
 
+def _ate_note(r: Any) -> str:
+    """``"; ATE not computable: <why>"`` for a run whose ATE is NaN for a reason (a straight line)."""
+    note = r.get("ate_note")
+    return f"; ATE not computable: {str(note).replace('|', '/')}" if isinstance(note, str) and note else ""
+
+
 def write_sequence_report(df: Any, study: Any, out: str | Path, trajectories: dict, *,
                           limit: int | None = None) -> Path:
     """Write the report of a sequence study: tables, ``summary.md`` and top-down trajectory plots.
@@ -550,7 +556,8 @@ def write_sequence_report(df: Any, study: Any, out: str | Path, trajectories: di
             f"{_fmt(r.get('ate_rmse'))} | {_fmt(r.get('ate_max'))} | {_fmt(r.get('rpe_delta_m'))} | "
             f"{_fmt(r.get('rpe_trans_mean'))} | {_fmt(r.get('rpe_trans_pct'))} | {_fmt(r.get('rpe_rot_deg_mean'))} | "
             f"{rel} | {_fmt(r.get('n_failed'))} | {r.get('reference', '')} | {r['status']}"
-            f"{(': ' + str(r['error']).replace('|', '/')[:120]) if r['status'] != 'ok' else ''} |"
+            f"{(': ' + str(r['error']).replace('|', '/')[:120]) if r['status'] != 'ok' else ''}"
+            f"{_ate_note(r)} |"
         )
     lines += ["", "`relations`: the mean error of the Kümmerle et al. (2009) reference relations whose two scans are "
               "in the sequence (the relative pose of the trajectory between them), where the sequence has them.", ""]
