@@ -26,6 +26,9 @@ CASES = [
     ("planar_2d.xyz", GOOD, [], "2D but"),
     ("no_extension", GOOD, [], "unsupported file type"),
     ("wrong_extension.docx", GOOD, [], "unsupported file type"),
+    # found by scripts/fuzz_readers.py
+    ("huge_beam_count.clf#0", GOOD, [], "beam count 99999999999999999999 for a line of"),
+    ("corrupt_header.npy", GOOD, [], "not a readable .npy file"),
     (GOOD, GOOD, ["--config", BAD / "typo.yaml"], "max_iteratons: unknown key"),
     (GOOD, GOOD, ["--config", BAD / "out_of_range.yaml"], "trim_ratio"),
     (GOOD, GOOD, ["--init", BAD / "not_rigid.txt"], "rigid"),
@@ -57,7 +60,19 @@ def test_some_nan_rows_are_dropped_with_a_warning(tmp_path):
 
 
 def test_corpus_files_exist():
-    names = {c[0] for c in CASES if isinstance(c[0], str)} - {"missing.xyz"}
+    names = {c[0].split("#")[0] for c in CASES if isinstance(c[0], str)} - {"missing.xyz"}
     for n in names:
         assert (BAD / n).exists(), n
     assert np.loadtxt(GOOD).shape == (200, 3)
+
+
+def test_reduced_reader_fuzzing_finds_nothing(tmp_path):
+    """scripts/fuzz_readers.py, reduced: 1,500 random corruptions of every format keep the contract."""
+    import subprocess
+    import sys
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "fuzz_readers.py"
+    p = subprocess.run([sys.executable, str(script), "--cases", "1500", "--seed", "11", "--keep", str(tmp_path)],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "0 distinct failures" in p.stdout

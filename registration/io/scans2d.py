@@ -283,6 +283,9 @@ def _beam_count(raw: bytes, path: str | os.PathLike, lineno: int) -> int:
     n = int(text)
     if n < 0:
         raise RegistrationError(f"{path}:{lineno}: malformed FLASER line (negative beam count {n})")
+    if n > len(raw) // 2:  # each range takes at least a digit and a separator
+        raise RegistrationError(f"{path}:{lineno}: malformed FLASER line (beam count {n} for a line of "
+                                f"{len(raw)} bytes)")
     return n
 
 

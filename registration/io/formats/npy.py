@@ -7,6 +7,8 @@ pickles. Written: the ``(N, d)`` points as float64.
 from __future__ import annotations
 
 import io
+import tokenize
+import warnings
 import zipfile
 
 import numpy as np
@@ -39,11 +41,19 @@ def read_npy(data: bytes, name: str) -> Cloud:
         For a file ``np.load`` cannot read without pickles, or an array that is not a numeric
         table of 2 or more columns.
     """
+    with warnings.catch_warnings():  # a corrupt header is parsed as Python: SyntaxWarning / DeprecationWarning
+        warnings.simplefilter("ignore", SyntaxWarning)
+        warnings.simplefilter("ignore", DeprecationWarning)
+        return _read(data, name)
+
+
+def _read(data: bytes, name: str) -> Cloud:
     _check_header(data, name)
     try:
         arr = np.load(io.BytesIO(data), allow_pickle=False)
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:  # PK...: np.load takes it for a .npz
-        raise RegistrationError(f"{name}: not a readable .npy file ({exc})") from None
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile,  # PK...: np.load takes it for a .npz
+            SyntaxError, tokenize.TokenError) as exc:  # a corrupt header dict (NumPy parses it as Python)
+        raise RegistrationError(f"{name}: not a readable .npy file ({' '.join(str(exc).split())})") from None
     if np.iscomplexobj(arr):  # np.asarray(float) would drop the imaginary part with a mere warning
         raise RegistrationError(f"{name}: complex {arr.dtype} array; coordinates must be real numbers")
     return table_to_cloud(name, arr)
@@ -61,7 +71,7 @@ def _check_header(data: bytes, name: str) -> None:
             shape, _, dtype = np.lib.format.read_array_header_2_0(f)
         else:
             return  # np.load gives its own message
-    except (ValueError, OSError, EOFError):
+    except (ValueError, OSError, EOFError, SyntaxError, tokenize.TokenError):
         return  # not a .npy header: np.load says so
     if dtype.hasobject:
         return  # refused by np.load(allow_pickle=False)
