@@ -469,3 +469,22 @@ def test_bzip2_bomb_named_as_a_log_is_refused(tmp_path):
     log = tmp_path / "bomb.clf.bz2"
     log.write_bytes(BOMB.read_bytes())
     align_bad(tmp_path, f"{log}#0", f"{log}#1", needle="bomb.clf.bz2: .bz2 stream decompresses to more than")
+
+
+ACES = Path(__file__).resolve().parents[1] / "registration" / "resources" / "data" / "carmen-2d"
+
+
+@pytest.mark.parametrize("kind", ["device", "binary", "nan", "fifo"])
+def test_evaluate_refuses_hostile_relations_files(tmp_path, kind):
+    rel = tmp_path / "x.relations"
+    if kind == "device":
+        rel.symlink_to("/dev/zero")
+    elif kind == "fifo":
+        os.mkfifo(rel)
+    elif kind == "binary":
+        rel.write_bytes(bytes(range(256)))
+    else:
+        rel.write_text("1 2 0 0 0 0 0 nan\n")
+    needle = {"device": "character device", "fifo": "FIFO", "binary": "not a text file",
+              "nan": "x.relations:1: malformed relation (a value is not finite)"}[kind]
+    assert_one_error(cli("evaluate", ACES / "aces.clf.bz2", rel), needle)

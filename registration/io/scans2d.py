@@ -581,17 +581,23 @@ def scan_to_cloud(scan: LaserScan, max_range: float = 50.0, min_range: float = 0
 
 def read_relations(path: str | Path) -> list[Relation]:
     """Read a relations file; each line ``t1 t2 dx dy dz droll dpitch dyaw`` (planar part used)."""
-    p = Path(path)
-    if not p.is_file():
-        raise RegistrationError(f"{path}: no such file")
+    from .limits import read_capped  # regular files only, within the readers' byte budget
+
+    data = read_capped(Path(path), str(path))
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise RegistrationError(f"{path}: not a text file; a relations file holds lines of 8 numbers") from None
     out = []
-    for lineno, line in enumerate(p.read_text(errors="replace").splitlines(), 1):
+    for lineno, line in enumerate(text.splitlines(), 1):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
         try:
             v = [float(x) for x in line.split()]
             if len(v) != 8:
                 raise ValueError(f"{len(v)} fields, expected 8")
+            if not np.all(np.isfinite(v)):
+                raise ValueError("a value is not finite")
         except ValueError as exc:
             raise RegistrationError(f"{path}:{lineno}: malformed relation ({exc})") from None
         out.append(Relation(v[0], v[1], lie.from_xytheta(v[2], v[3], v[7])))
