@@ -239,6 +239,8 @@ class ICP:
         """Drop invalid points, crop by range, remove outliers, centre (once per cloud)."""
         cfg = self.cfg
         min_pts = lie.dof(cloud.dim)
+        if cloud.attributes is not None:  # registration never reads them: no row selection to pay for
+            cloud = cloud.with_(attributes=None)
         cloud, n_drop = drop_invalid(cloud, name, min_pts)
         cloud, n_crop = crop_range(cloud, cfg.min_range, cfg.max_range)
         n_out = 0
