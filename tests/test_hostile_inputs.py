@@ -488,3 +488,19 @@ def test_evaluate_refuses_hostile_relations_files(tmp_path, kind):
     needle = {"device": "character device", "fifo": "FIFO", "binary": "not a text file",
               "nan": "x.relations:1: malformed relation (a value is not finite)"}[kind]
     assert_one_error(cli("evaluate", ACES / "aces.clf.bz2", rel), needle)
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (lambda s: s.update(kind=["pairs"]), "kind"),
+    (lambda s: s["datasets"][0].update(kind={"a": 1}), "datasets.0"),
+    (lambda s: s.update({3: "x"}), "key 3 (int)"),
+], ids=["list-kind", "mapping-dataset-kind", "int-key"])
+def test_study_files_with_wrong_types(tmp_path, edit, needle):
+    import yaml
+
+    spec = yaml.safe_load((ACES.parents[1] / "studies" / "pairs_3d.yaml").read_text())
+    edit(spec)
+    f = tmp_path / "s.yaml"
+    f.write_text(yaml.safe_dump(spec))
+    assert_one_error(cli("study", f, "--output", tmp_path / "out"), needle)
+    assert not (tmp_path / "out").exists()

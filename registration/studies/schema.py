@@ -148,7 +148,7 @@ def _by_kind(models: dict[str, type[BaseModel]], default: str | None, what: str)
             raise PydanticCustomError("mapping_type", "a mapping of keys is expected, not {value}",
                                       {"value": type(value).__name__})
         kind = value.get("kind", default)
-        if kind not in models:
+        if not isinstance(kind, str) or kind not in models:  # a list or mapping cannot be looked up
             raise _error(("kind",), "unknown_kind", "unknown kind {kind} for {what}",
                          {"kind": repr(kind), "what": what, "expected": ", ".join(models)}, kind)
         return models[kind].model_validate(value)
