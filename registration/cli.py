@@ -2,7 +2,7 @@
 
 Exit codes (all commands): 0 converged and every quality gate passed; 1 internal error; 2 bad usage
 or unreadable input; 3 did not converge; 4 converged but a quality gate or a verification signal failed
-(the pose is not to be trusted).
+(the pose is not to be trusted); 130 interrupted (Ctrl-C).
 """
 
 from __future__ import annotations
@@ -22,11 +22,12 @@ from .backends import BACKENDS
 from .solvers import VARIANTS
 
 EXIT_OK, EXIT_INTERNAL, EXIT_USAGE, EXIT_NOT_CONVERGED, EXIT_QUALITY = 0, 1, 2, 3, 4
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as shells report a Ctrl-C
 
 EXIT_HELP = (
     "Exit codes: 0 converged and every quality gate passed; 1 internal error; 2 bad usage or "
     "unreadable input; 3 did not converge; 4 converged but a quality gate or a verification signal "
-    "failed (unverified: do not trust the pose)."
+    "failed (unverified: do not trust the pose); 130 interrupted."
 )
 
 app = typer.Typer(
@@ -772,7 +773,7 @@ def main() -> None:  # pragma: no cover - console entry for `python -m registrat
         sys.exit(EXIT_USAGE)
     except (typer.Abort, KeyboardInterrupt):
         typer.echo("error: interrupted", err=True)
-        sys.exit(130)
+        sys.exit(EXIT_INTERRUPTED)
     except SystemExit:
         raise
     except MemoryError:
@@ -781,6 +782,8 @@ def main() -> None:  # pragma: no cover - console entry for `python -m registrat
     except Exception as exc:  # an internal error: one line, exit 1
         typer.echo(f"internal error: {type(exc).__name__}: {' '.join(str(exc).split())}", err=True)
         sys.exit(EXIT_INTERNAL)
+    if code == EXIT_INTERRUPTED:  # typer turns Ctrl-C into Exit(130) before it reaches us
+        typer.echo("error: interrupted", err=True)
     sys.exit(code if isinstance(code, int) else EXIT_OK)
 
 

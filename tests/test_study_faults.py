@@ -143,6 +143,43 @@ def test_workers_exit_within_5_s_of_a_sigkilled_study_and_the_study_resumes(unin
     assert not (out / LOCK_FILE).exists()  # removed by the study that ended normally
 
 
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_ctrl_c_ends_the_study_and_its_workers_and_the_study_resumes(uninterrupted, tmp_path):
+    """Ctrl-C (SIGINT to the whole foreground process group): one error line, every process gone
+    within 5 s, no run recorded as failed because it was interrupted, and the resume equals an
+    uninterrupted run."""
+    path, full, _ = uninterrupted
+    out = tmp_path / "out"
+    proc = subprocess.Popen([*CLI, str(path), "--output", str(out), "--workers", "2", "--quiet"],
+                            start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    pgid = proc.pid
+    try:
+        _wait_for_rows(out, proc)
+        os.killpg(pgid, signal.SIGINT)  # what a terminal sends on Ctrl-C
+        _, err = proc.communicate(timeout=30)
+        deadline = time.monotonic() + 5.0
+        while (left := _group(pgid)) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not left, f"processes of the interrupted study still alive 5 s later: {left}"
+    finally:
+        for pid in _group(pgid):
+            os.kill(pid, signal.SIGKILL)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode != 0
+    assert "Traceback" not in err, err[-3000:]
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert lines == ["error: interrupted"], err[-2000:]
+    rows = [json.loads(ln) for ln in _rows(out)]
+    assert 0 < len(rows) < N_RUNS, "the study finished before it was interrupted"
+    assert all(r["status"] == "ok" for r in rows), [r.get("error") for r in rows if r["status"] != "ok"]
+    resumed = run_study(path, out, workers=1, progress=False)
+    assert resumed.attrs["reused"] == len(rows) and resumed.attrs["executed"] == N_RUNS - len(rows)
+    pd.testing.assert_frame_equal(_comparable(resumed), _comparable(full))
+
+
 # ----------------------------------------------------------------------------- 2. two writers
 @pytest.mark.slow
 def test_a_second_study_on_a_folder_in_use_fails_at_once(uninterrupted, tmp_path):
