@@ -104,6 +104,8 @@ def as_cloud(x: object, name: str) -> Cloud:
     """Accept a ``Cloud`` or an ``(N, 2|3)`` array; anything else is a clear ``RegistrationError``."""
     if isinstance(x, Cloud):
         return x
+    if np.iscomplexobj(x):  # float() of a complex array drops the imaginary part with a mere warning
+        raise RegistrationError(f"{name}: complex coordinates; expected real numbers")
     try:
         arr = np.asarray(x, dtype=float)
     except (TypeError, ValueError):
@@ -133,11 +135,24 @@ def valid_mask(cloud: Cloud) -> np.ndarray:
     p = cloud.points
     # one pass: |p|^2 is NaN/inf when any coordinate is, and 0 only at the origin (faster than
     # isfinite(p).all(1) & p.any(1): docs/measurements.md; coordinates beyond 1e154 m would overflow)
-    s2 = (p * p) @ np.ones(p.shape[1])
+    with np.errstate(over="ignore", invalid="ignore"):  # inf / NaN rows are what this looks for
+        s2 = (p * p) @ np.ones(p.shape[1])
     keep = np.isfinite(s2) & (s2 > 0.0)
     if cloud.normals is not None:
         keep &= np.all(np.isfinite(cloud.normals), axis=1)
     return keep
+
+
+def _refuse_overflow(dropped: np.ndarray, name: str) -> None:
+    """Finite points whose squared norm overflows (beyond ~1e154 m) are a unit or encoding error,
+    not "no returns": say so instead of dropping them silently."""
+    with np.errstate(invalid="ignore"):
+        big = np.isfinite(dropped).all(axis=1) & (np.abs(dropped).max(axis=1, initial=0.0) > 1e150)
+    if big.any():  # (the origin and NaN/inf rows are the expected invalid points)
+        n = int(big.sum())
+        worst = float(np.abs(dropped[big]).max())
+        raise RegistrationError(f"{name}: {n} points have coordinates up to {worst:.3g}, beyond what float64 "
+                                f"can square (~1e154): not metres, or not coordinates")
 
 
 def drop_invalid(cloud: Cloud, name: str, min_points: int) -> tuple[Cloud, int]:
@@ -148,6 +163,8 @@ def drop_invalid(cloud: Cloud, name: str, min_points: int) -> tuple[Cloud, int]:
     """
     p = cloud.points
     keep = valid_mask(cloud)
+    if not keep.all():
+        _refuse_overflow(cloud.points[~keep], name)
     n_drop = int(p.shape[0] - keep.sum())
     if n_drop:
         cloud = cloud.select(keep)

@@ -13,6 +13,7 @@ import gzip
 import json
 import lzma
 import os
+import re
 import resource
 import subprocess
 import sys
@@ -504,3 +505,24 @@ def test_study_files_with_wrong_types(tmp_path, edit, needle):
     f.write_text(yaml.safe_dump(spec))
     assert_one_error(cli("study", f, "--output", tmp_path / "out"), needle)
     assert not (tmp_path / "out").exists()
+
+
+def test_python_api_refuses_hostile_arrays_without_warnings():
+    import warnings
+
+    import registration as reg
+    from registration.types import RegistrationError
+
+    good = np.loadtxt(GOOD)
+    cases = [(good.astype(complex), "complex coordinates"), (good * 1e200, "beyond what float64 can square"),
+             (np.vstack([good, [[1e200, 0.0, 0.0]]]), "1 points have coordinates up to 1e+200")]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a warning on the way to the error fails the test
+        for arr, needle in cases:
+            with pytest.raises(RegistrationError, match=re.escape(needle)):
+                reg.align(arr, good)
+        with pytest.raises(RegistrationError, match="got int"):
+            reg.align(good, good, config=5)
+        zeros = good.copy()
+        zeros[:5] = 0.0  # "no return" points are dropped, not refused
+        assert reg.align(np.vstack([zeros, np.full((3, 3), np.nan)]), good).n_source == 195

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -171,9 +172,12 @@ def resolve_config(
         where = "config object"
     elif isinstance(config, dict):
         layer = dict(config)
-    else:
+    elif isinstance(config, (str, os.PathLike)):
         layer = _read_yaml(config)
         where = str(config)
+    else:
+        raise RegistrationError(f"config: expected a preset name, a YAML path, an ICPConfig or a dict, got "
+                                f"{type(config).__name__}")
     default = "point_to_plane" if dim == 3 else "point_to_line"
     chosen = variant or overrides.get("variant") or layer.get("variant") or default
     backend = overrides.get("backend") or layer.get("backend") or "native"
