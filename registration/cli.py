@@ -299,7 +299,8 @@ def align(
     is_global = init is not None and init.strip().lower() == "global"
     window = _parse_search(search, is_global)
     outputs = {"--output": output, "--save-aligned": save_aligned, "--plot": plot, "--rerun": rerun}
-    _check_outputs(outputs, (source, target))  # before any work: a bad path fails at once, not after the run
+    # before any work: a bad path fails at once, not after the run; no output may replace an input
+    _check_outputs(outputs, (source, target, *(x for x in (config, init) if x and os.path.isfile(x))))
     if rerun_spawn:
         _check_display()
     with max_points_limit(max_points):
@@ -367,6 +368,8 @@ def _check_output(flag: str, out: Path, in_files: list[Path], seen: dict[str, st
         _fail(f"{flag} {out}: {exc.strerror or exc}")
     if res.is_dir():
         _fail(f"{flag} {out}: is a directory; give a file name")
+    if res.exists() and not res.is_file():  # a device or FIFO: the atomic rename would replace the node itself
+        _fail(f"{flag} {out}: exists and is not a regular file; give a file name")
     if res in in_files:
         _fail(f"{flag} {out}: is an input file; refusing to overwrite it")
     if str(res) in seen:
@@ -525,7 +528,10 @@ def _report(result, payload: dict, output: Path | None, as_json: bool, quiet: bo
     from .io import write_atomic
 
     if output is not None:
-        write_atomic(output, json.dumps(payload, indent=1))
+        try:
+            write_atomic(output, json.dumps(payload, indent=1))
+        except OSError as exc:  # checked before the run; the disk can still fill up meanwhile
+            _fail(f"--output {output}: cannot write ({exc.strerror or exc})", EXIT_INTERNAL)
     if as_json:
         typer.echo(json.dumps(payload))
     elif not quiet:

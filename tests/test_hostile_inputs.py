@@ -526,3 +526,30 @@ def test_python_api_refuses_hostile_arrays_without_warnings():
         zeros = good.copy()
         zeros[:5] = 0.0  # "no return" points are dropped, not refused
         assert reg.align(np.vstack([zeros, np.full((3, 3), np.nan)]), good).n_source == 195
+
+
+@pytest.mark.parametrize("flag", ["--output", "--save-aligned", "--plot", "--rerun"])
+def test_an_output_that_is_a_device_is_refused_and_left_alone(tmp_path, flag):
+    before = os.stat("/dev/null")
+    align_bad(tmp_path, GOOD, GOOD, flag, "/dev/null", needle="exists and is not a regular file")
+    after = os.stat("/dev/null")
+    assert (after.st_mode, after.st_rdev, after.st_ino) == (before.st_mode, before.st_rdev, before.st_ino)
+
+
+def test_save_cloud_never_renames_over_a_device(tmp_path):
+    from registration.io import save_cloud
+    from registration.types import Cloud, RegistrationError
+
+    link = tmp_path / "null.xyz"
+    link.symlink_to("/dev/null")
+    with pytest.raises(RegistrationError, match="not a regular file"):
+        save_cloud(link, Cloud(np.eye(3)))
+    assert link.is_symlink() and os.path.exists("/dev/null") and not os.path.isfile("/dev/null")
+
+
+def test_output_equal_to_the_config_is_refused(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("max_iterations: 5\n")
+    p = cli("align", GOOD, GOOD, "--config", cfg, "--output", cfg)
+    assert_one_error(p, "is an input file")
+    assert cfg.read_text() == "max_iterations: 5\n"

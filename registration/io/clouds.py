@@ -14,6 +14,7 @@ one-line message that names the file.
 
 from __future__ import annotations
 
+import errno
 import os
 import tempfile
 from collections.abc import Callable, Iterable
@@ -269,6 +270,8 @@ def _checked(path: str, cloud: Cloud) -> Cloud:
 def write_atomic(path: str | os.PathLike, data: bytes | str) -> None:
     """Write a file whole or not at all: to a temporary name in the same folder, then rename."""
     target = Path(path)
+    if target.exists() and not target.is_file():  # renaming over a device or FIFO would replace the node
+        raise OSError(errno.EINVAL, "exists and is not a regular file", str(target))
     target.parent.mkdir(parents=True, exist_ok=True)
     mode = "wb" if isinstance(data, bytes) else "w"
     fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
