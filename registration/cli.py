@@ -389,6 +389,25 @@ def _check_output(flag: str, out: Path, in_files: list[Path], seen: dict[str, st
         _fail(f"{flag} {out}: cannot write in {parent} ({exc.strerror or exc})")
 
 
+def _check_folder(flag: str, folder: Path) -> None:
+    """A report folder: a folder if it exists, else creatable under a writable folder; exit 2 otherwise."""
+    import tempfile
+
+    res = folder.resolve()
+    if res.exists() and not res.is_dir():
+        _fail(f"{flag} {folder}: exists and is not a folder")
+    parent = res
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        _fail(f"{flag} {folder}: {parent} is a file, not a folder")
+    try:
+        with tempfile.TemporaryFile(dir=parent, prefix=".registration-probe-"):
+            pass
+    except OSError as exc:
+        _fail(f"{flag} {folder}: cannot write in {parent} ({exc.strerror or exc})")
+
+
 def _check_cloud_output(path: Path, dim: int) -> None:
     """``--save-aligned``: a format with a writer that takes a ``dim``-D cloud; exit 2 before running."""
     from .io.clouds import check_writable
@@ -621,6 +640,7 @@ def study(
         from .studies import default_output
 
         out = output if output is not None else default_output(load_study(study_yaml).name)
+        _check_folder("--output", out)
         df = run_study(study_yaml, out, limit=limit, workers=workers, scheduler=scheduler, progress=not quiet)
         if rerun is not None or rerun_spawn:
             from .studies.record import record_study

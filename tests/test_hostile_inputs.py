@@ -553,3 +553,14 @@ def test_output_equal_to_the_config_is_refused(tmp_path):
     p = cli("align", GOOD, GOOD, "--config", cfg, "--output", cfg)
     assert_one_error(p, "is an input file")
     assert cfg.read_text() == "max_iterations: 5\n"
+
+
+@pytest.mark.parametrize("where, needle", [("file", "exists and is not a folder"),
+                                           ("under-file", "is a file, not a folder"),
+                                           ("device", "exists and is not a folder")])
+def test_study_output_that_cannot_be_a_folder(tmp_path, where, needle):
+    f = tmp_path / "f.txt"
+    f.write_text("keep me")
+    out = {"file": f, "under-file": f / "sub", "device": Path("/dev/null")}[where]
+    assert_one_error(cli("study", "aces_2d", "--limit", "1", "--workers", "1", "--quiet", "--output", out), needle)
+    assert f.read_text() == "keep me"
