@@ -93,7 +93,7 @@ def _parse_init(spec: str | None, dim: int) -> np.ndarray | None:
     if spec is None:
         return None
     p = Path(spec)
-    if p.exists():
+    if os.path.exists(spec):  # (os.path: a name too long for the OS is "not a file", not an exception)
         from .io.limits import check_regular_file
         from .types import RegistrationError
 
@@ -366,9 +366,10 @@ def _check_output(flag: str, out: Path, in_files: list[Path], seen: dict[str, st
         res = out.resolve()
     except OSError as exc:
         _fail(f"{flag} {out}: {exc.strerror or exc}")
-    if res.is_dir():
+    _check_name_length(flag, out, res)
+    if os.path.isdir(res):
         _fail(f"{flag} {out}: is a directory; give a file name")
-    if res.exists() and not res.is_file():  # a device or FIFO: the atomic rename would replace the node itself
+    if os.path.exists(res) and not os.path.isfile(res):  # a device or FIFO: renaming over it replaces the node
         _fail(f"{flag} {out}: exists and is not a regular file; give a file name")
     if res in in_files:
         _fail(f"{flag} {out}: is an input file; refusing to overwrite it")
@@ -389,12 +390,23 @@ def _check_output(flag: str, out: Path, in_files: list[Path], seen: dict[str, st
         _fail(f"{flag} {out}: cannot write in {parent} ({exc.strerror or exc})")
 
 
+def _check_name_length(flag: str, given: Path, res: Path) -> None:
+    """Exit 2 when a component of an output path is longer than the file system allows."""
+    try:
+        limit = os.pathconf(next((q for q in res.parents if os.path.isdir(q)), Path("/")), "PC_NAME_MAX")
+    except (OSError, ValueError):
+        limit = 255
+    if any(len(part.encode()) > limit for part in res.parts):
+        _fail(f"{flag} {str(given)[:60]}...: a file name longer than {limit} bytes")
+
+
 def _check_folder(flag: str, folder: Path) -> None:
     """A report folder: a folder if it exists, else creatable under a writable folder; exit 2 otherwise."""
     import tempfile
 
     res = folder.resolve()
-    if res.exists() and not res.is_dir():
+    _check_name_length(flag, folder, res)
+    if os.path.exists(res) and not os.path.isdir(res):
         _fail(f"{flag} {folder}: exists and is not a folder")
     parent = res
     while not parent.exists():

@@ -564,3 +564,19 @@ def test_study_output_that_cannot_be_a_folder(tmp_path, where, needle):
     out = {"file": f, "under-file": f / "sub", "device": Path("/dev/null")}[where]
     assert_one_error(cli("study", "aces_2d", "--limit", "1", "--workers", "1", "--quiet", "--output", out), needle)
     assert f.read_text() == "keep me"
+
+
+LONG = "x" * 300  # longer than any file system's NAME_MAX
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["align", GOOD, GOOD, "--init", LONG], "--init"),
+    (["align", GOOD, GOOD, "--config", LONG], "config file not found"),
+    (["align", GOOD, GOOD, "--output", f"/tmp/{LONG}"], "a file name longer than"),
+    (["align", LONG, GOOD], "xxxx"),
+    (["study", LONG], "study file not found"),
+    (["study", "aces_2d", "--output", f"/tmp/{LONG}"], "a file name longer than"),
+    (["plot", LONG], "xxxx"),
+], ids=["init", "config", "output", "source", "study", "study-output", "plot"])
+def test_names_too_long_for_the_file_system(args, needle):
+    assert_one_error(cli(*args), needle)

@@ -36,10 +36,10 @@ def validation_message(err: ValidationError, where: str, what: str = "configurat
 
 def _read_yaml(path: str | Path) -> dict[str, Any]:
     p = Path(path)
-    if not p.exists() and not p.suffix and len(p.parts) == 1:
+    if not os.path.exists(p) and not p.suffix and len(p.parts) == 1:
         p = resources.preset(p.name) or p  # a bundled preset, named without folder and extension
-    if not p.exists():
-        raise RegistrationError(f"{path}: config file not found")
+    if not os.path.exists(p):  # (os.path: a name too long for the OS is "not found", not an exception)
+        raise RegistrationError(f"{str(path)[:200]}: config file not found")
     from ..io.limits import check_regular_file  # a FIFO or a device would block or never end
 
     check_regular_file(p, str(path))

@@ -13,6 +13,7 @@ so they run from wherever the package is installed.
 
 from __future__ import annotations
 
+import os
 from importlib.resources import files
 from pathlib import Path
 
@@ -26,7 +27,7 @@ def root() -> Path:
 
 def _named(folder: str, name: str) -> Path | None:
     p = root() / folder / f"{name}.yaml"
-    return p if p.is_file() else None
+    return p if os.path.isfile(p) else None  # os.path: a name too long for the OS is no preset
 
 
 def preset(name: str) -> Path | None:

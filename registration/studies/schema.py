@@ -43,6 +43,7 @@ here document those of the code that reads the mappings.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -446,9 +447,9 @@ def study_path(path: str | Path) -> Path:
         When neither exists.
     """
     p = Path(path)
-    if not p.is_file() and not p.suffix and len(p.parts) == 1:
+    if not os.path.isfile(p) and not p.suffix and len(p.parts) == 1:
         p = resources.study(p.name) or p
-    if not p.is_file():
+    if not os.path.isfile(p):
         raise StudyError(f"{path}: study file not found (bundled studies: {', '.join(resources.studies())})")
     return p
 
