@@ -221,11 +221,12 @@ def scene_tolerances(cfg: ICPConfig, target: Cloud) -> ICPConfig:
     ``translation_tolerance`` is in metres (1e-4 by default): on a cloud in millimetres or a
     nanometre-scale scan, a whole ICP step is below it and the loop would stop at the initial
     guess and call that converged. Scenes with an RMS radius above 0.05 m keep the configured
-    value unchanged.
+    value unchanged. The radius is measured on an even stride of the target's valid points.
     """
     p = target.points
+    p = p[:: max(1, len(p) // 4096)]  # an even stride of at most ~8k points: the radius is a scale, not a fit
     with np.errstate(all="ignore"):
-        good = np.isfinite(p).all(axis=1)
+        good = np.isfinite(p).all(axis=1) & p.any(axis=1)  # without NaN rows and (0, 0, 0) "no returns"
         q = p[good]
         if len(q) < 2:
             return cfg

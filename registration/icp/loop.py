@@ -339,10 +339,12 @@ def _check_voxels(levels: list[Level], source: Cloud, target: Cloud) -> None:
     Open3D indexes voxels with 32-bit integers and our Morton order with 21 bits per axis; far
     before either overflows, a voxel below a millionth of the extent keeps every point anyway.
     """
+    voxels = [lv.voxel_size for lv in levels if lv.voxel_size is not None]
+    if not voxels:
+        return
     extent = max(float(np.ptp(c.points, axis=0).max()) for c in (source, target))
-    for lv in levels:
-        v = lv.voxel_size
-        if v is None or extent <= 0.0:
+    for v in voxels:
+        if extent <= 0.0:
             continue
         cells = extent / v
         if cells > MAX_VOXELS_PER_AXIS:
