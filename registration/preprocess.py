@@ -104,7 +104,7 @@ def as_cloud(x: object, name: str) -> Cloud:
     """Accept a ``Cloud`` or an ``(N, 2|3)`` array; anything else is a clear ``RegistrationError``."""
     if isinstance(x, Cloud):
         return x
-    if np.iscomplexobj(x):  # float() of a complex array drops the imaginary part with a mere warning
+    if isinstance(x, np.ndarray) and np.iscomplexobj(x):  # float() would drop the imaginary part, warning only
         raise RegistrationError(f"{name}: complex coordinates; expected real numbers")
     try:
         arr = np.asarray(x, dtype=float)
