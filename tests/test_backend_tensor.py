@@ -256,3 +256,23 @@ def test_2d_clouds_are_refused():
     pts = room_corner(300)[:, :2]
     with pytest.raises(RegistrationError, match="3D clouds only"):
         reg.align(pts, pts, variant="point_to_point", backend="open3d_tensor", kernel="none", trim_ratio=1.0)
+
+
+def test_a_radius_search_that_would_take_minutes_is_refused_up_front():
+    """Dense clouds at full resolution with a wide gate: refused with the estimate and the alternatives,
+    before Open3D starts (the LiDAR pair at 1 m ran 85 s); the estimate's sample stays below the limit
+    for the same clouds at a tight gate."""
+    import time
+
+    from registration.types import RegistrationError
+
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(0.0, 1.0, (20000, 3))  # 20k points in a unit cube: ~8k neighbours within 0.5
+    t0 = time.perf_counter()
+    with pytest.raises(RegistrationError, match=r"would visit ~.* neighbours per iteration.*backend='open3d'"):
+        tensor._refuse_slow_search(pts, pts, 0.5)
+    assert time.perf_counter() - t0 < 2.0
+    tensor._refuse_slow_search(pts, pts, 0.05)  # ~6 neighbours: fine
+    tensor._refuse_slow_search(pts[:100], pts[:100], 10.0)  # tiny clouds are never sampled
+    with pytest.raises(RegistrationError, match="open3d_tensor"):
+        reg.align(pts, pts + 0.01, backend="open3d_tensor", max_correspondence_distance=0.5)

@@ -269,6 +269,7 @@ class Open3DTensorBackend(BackendBase):
             )
             for lv in levels
         ]
+        _refuse_slow_search(finest.source.points, finest.target.points, gates[-1])
         src = _o3d().t.geometry.PointCloud(_tensor(finest.source.points))
         tgt = _o3d().t.geometry.PointCloud(_tensor(finest.target.points))
         est, scale = _estimator(cfg, finest, tgt, T, gates[-1])
@@ -293,6 +294,40 @@ class Open3DTensorBackend(BackendBase):
         outcome = _outcome(res, singular, log, records, T, levels)
         ctx.level_started(finest)  # the inspector sees the finest level (no per-iteration states)
         return outcome
+
+
+MAX_VISITS_PER_ITERATION = 5e7
+"""Most neighbour visits one iteration of Open3D's tensor ICP may need at the finest scale."""
+NS_PER_VISIT = 20.0
+"""Measured cost of one visit (ns; the LiDAR pair at 5k-65k points and 0.3-1 m gates, 2 cores:
+19-26 ns): the tensor pipeline's hybrid radius search lists every target point within the gate."""
+
+
+def _refuse_slow_search(source: np.ndarray, target: np.ndarray, gate: float) -> None:
+    """Refuse, before it starts, a registration whose radius search would take minutes.
+
+    Open3D's tensor ICP visits every target point within the gate of each source point, every
+    iteration: ``len(source) x k`` visits, ``k`` the target's mean neighbour count within the gate
+    (measured on an even sample of 256 target points). At full resolution with a 1 m gate the
+    LiDAR pair needs ~1.1e8 visits (about 2 s) per iteration and 85 s in all, where the legacy
+    backend's 1-NN search takes under 2 s.
+    """
+    if len(source) * len(target) < MAX_VISITS_PER_ITERATION or not np.isfinite(gate):
+        return
+    from scipy.spatial import cKDTree
+
+    sample = target[:: max(1, len(target) // 256)]
+    k = float(np.mean(cKDTree(target).query_ball_point(sample, gate, return_length=True)))
+    visits = len(source) * k
+    if visits > MAX_VISITS_PER_ITERATION:
+        per_iter = visits * NS_PER_VISIT * 1e-9
+        raise RegistrationError(
+            f"backend='open3d_tensor' would visit ~{visits:.2g} neighbours per iteration (its radius search lists "
+            f"every target point within the {gate:g} m gate: {k:.0f} on average, for each of {len(source):,} source "
+            f"points), about {per_iter:.1f} s per iteration on a 2-core machine; give a voxel size (e.g. "
+            f"--voxel 0.25), a tighter max_correspondence_distance, or use backend='open3d' (a nearest-neighbour "
+            f"search)"
+        )
 
 
 def _outcome(res: Any, singular: bool, log: list[_Log], records: list[IterationRecord], T: np.ndarray,
