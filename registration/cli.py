@@ -133,25 +133,26 @@ def _parse_init(spec: str | None, dim: int) -> np.ndarray | None:
     return T
 
 
-def pose_text(T: np.ndarray) -> str:
-    """A pose as the summary prints it (m, deg); ``--init`` reads the same numbers back."""
+def _pose_numbers(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(translation (m), angles (deg))`` of a pose: ``yaw`` in 2D, ``roll, pitch, yaw`` (xyz Euler) in 3D."""
+    if T.shape == (3, 3):
+        return T[:2, 2], np.degrees([np.arctan2(T[1, 0], T[0, 0])])
     from scipy.spatial.transform import Rotation
 
+    return T[:3, 3], np.degrees(Rotation.from_matrix(T[:3, :3]).as_euler("xyz"))
+
+
+def pose_text(T: np.ndarray) -> str:
+    """A pose as the summary prints it (m, deg); ``--init`` reads the same numbers back."""
+    t, a = _pose_numbers(T)
     if T.shape == (3, 3):
-        return f"x={T[0, 2]:.4f} m  y={T[1, 2]:.4f} m  yaw={np.degrees(np.arctan2(T[1, 0], T[0, 0])):.4f} deg"
-    rpy = np.degrees(Rotation.from_matrix(T[:3, :3]).as_euler("xyz"))
-    return (f"x={T[0, 3]:.4f} y={T[1, 3]:.4f} z={T[2, 3]:.4f} m  roll={rpy[0]:.3f} pitch={rpy[1]:.3f} "
-            f"yaw={rpy[2]:.3f} deg")
+        return f"x={t[0]:.4f} m  y={t[1]:.4f} m  yaw={a[0]:.4f} deg"
+    return f"x={t[0]:.4f} y={t[1]:.4f} z={t[2]:.4f} m  roll={a[0]:.3f} pitch={a[1]:.3f} yaw={a[2]:.3f} deg"
 
 
 def init_arg(T: np.ndarray) -> str:
     """The ``--init`` argument for a pose (m, deg)."""
-    from scipy.spatial.transform import Rotation
-
-    if T.shape == (3, 3):
-        return f"{T[0, 2]:.6g},{T[1, 2]:.6g},{np.degrees(np.arctan2(T[1, 0], T[0, 0])):.6g}"
-    rpy = np.degrees(Rotation.from_matrix(T[:3, :3]).as_euler("xyz"))
-    return ",".join(f"{v:.6g}" for v in (*T[:3, 3], *rpy))
+    return ",".join(f"{v:.6g}" for v in np.concatenate(_pose_numbers(T)))
 
 
 def _flag_overrides(max_distance=None, backend=None, voxel=None, verify=None) -> dict:
@@ -376,18 +377,23 @@ def _check_output(flag: str, out: Path, in_files: list[Path], seen: dict[str, st
     if str(res) in seen:
         _fail(f"{flag} {out}: the same file as {seen[str(res)]}")
     seen[str(res)] = flag
-    parent = res.parent
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir():
-        _fail(f"{flag} {out}: {parent} is a file, not a folder")
+    _check_writable_under(flag, out, res.parent)
+
+
+def _check_writable_under(flag: str, given: Path, folder: Path) -> None:
+    """Exit 2 unless ``folder``, or its nearest existing ancestor (made later), is a writable folder."""
     import tempfile
 
+    parent = folder
+    while not os.path.exists(parent):
+        parent = parent.parent
+    if not os.path.isdir(parent):
+        _fail(f"{flag} {given}: {parent} is a file, not a folder")
     try:  # a real probe: os.access says yes to root on a read-only mount
         with tempfile.TemporaryFile(dir=parent, prefix=".registration-probe-"):
             pass
     except OSError as exc:
-        _fail(f"{flag} {out}: cannot write in {parent} ({exc.strerror or exc})")
+        _fail(f"{flag} {given}: cannot write in {parent} ({exc.strerror or exc})")
 
 
 def _check_name_length(flag: str, given: Path, res: Path) -> None:
@@ -402,22 +408,11 @@ def _check_name_length(flag: str, given: Path, res: Path) -> None:
 
 def _check_folder(flag: str, folder: Path) -> None:
     """A report folder: a folder if it exists, else creatable under a writable folder; exit 2 otherwise."""
-    import tempfile
-
     res = folder.resolve()
     _check_name_length(flag, folder, res)
     if os.path.exists(res) and not os.path.isdir(res):
         _fail(f"{flag} {folder}: exists and is not a folder")
-    parent = res
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir():
-        _fail(f"{flag} {folder}: {parent} is a file, not a folder")
-    try:
-        with tempfile.TemporaryFile(dir=parent, prefix=".registration-probe-"):
-            pass
-    except OSError as exc:
-        _fail(f"{flag} {folder}: cannot write in {parent} ({exc.strerror or exc})")
+    _check_writable_under(flag, folder, res)
 
 
 def _check_cloud_output(path: Path, dim: int) -> None:

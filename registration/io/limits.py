@@ -199,7 +199,6 @@ def read_capped(path: Path, name: str, wrapper: str | None = None) -> bytes:
         raise _over_budget(name, "grew while being read to")
     if wrapper is None:
         return data
-    out = decompress_capped(data, wrapper, name, budget)
-    if not out:
-        raise RegistrationError(f"{name}: empty after {wrapper} decompression")
-    return out
+    from .compression import unwrap  # decompress_capped, and the empty-stream check
+
+    return unwrap(data, wrapper, name)
