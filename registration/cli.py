@@ -435,10 +435,8 @@ def _check_display() -> None:
 
 def _odometry_init(source: str, target: str) -> tuple[np.ndarray | None, str | None]:
     """The log's odometry as the initial guess when both are scans of one CARMEN log, else (None, None)."""
-    try:
-        from .io.scans2d import log_odometry_guess
-    except ImportError:  # pragma: no cover - older io
-        return None, None
+    from .io.scans2d import log_odometry_guess
+
     guess = log_odometry_guess(source, target)
     return (None, None) if guess is None else guess
 

@@ -64,9 +64,13 @@ def read_yaml_mapping(p: Path, not_a_mapping: str, error: type[RegistrationError
     except UnicodeDecodeError:
         raise error(f"{p}: not a text file (not UTF-8); a YAML file of option: value lines is expected") from None
     try:
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
-        _check_expansion(node, p, error)
-        data = yaml.safe_load(text)
+        loader = yaml.SafeLoader(text)  # one parse: the node graph is measured, then built
+        try:
+            node = loader.get_single_node()
+            _check_expansion(node, p, error)
+            data = None if node is None else loader.construct_document(node)
+        finally:
+            loader.dispose()
     except yaml.YAMLError as exc:
         raise error(f"{p}: not valid YAML ({str(exc).splitlines()[0]})") from None
     except RecursionError:
