@@ -343,9 +343,9 @@ def _check_voxels(levels: list[Level], source: Cloud, target: Cloud) -> None:
     if not voxels:
         return
     extent = max(float(np.ptp(c.points, axis=0).max()) for c in (source, target))
+    if extent <= 0.0:
+        return
     for v in voxels:
-        if extent <= 0.0:
-            continue
         cells = extent / v
         if cells > MAX_VOXELS_PER_AXIS:
             raise RegistrationError(
