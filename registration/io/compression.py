@@ -60,12 +60,9 @@ def unwrap(data: bytes, wrapper: str, name: str) -> bytes:
     """
     if wrapper not in _COMPRESS:
         raise fail(name, f"unknown compression {wrapper!r}")
-    from .limits import decompress_capped  # streamed, within the readers' byte budget
+    from .limits import decompress_capped  # streamed, within the readers' byte budget; refuses empty output
 
-    out = decompress_capped(data, wrapper, name)
-    if not out:
-        raise fail(name, f"empty after {wrapper} decompression")
-    return out
+    return decompress_capped(data, wrapper, name)
 
 
 def wrap(data: bytes, wrapper: str) -> bytes:

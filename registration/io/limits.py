@@ -140,7 +140,7 @@ def decompress_capped(data: bytes, wrapper: str, name: str, budget: int | None =
     Raises
     ------
     RegistrationError
-        For a corrupt or truncated stream, or output beyond the budget.
+        For a corrupt or truncated stream, output beyond the budget, or no output at all.
     """
     budget = byte_budget() if budget is None else budget
     out = bytearray()
@@ -165,6 +165,8 @@ def decompress_capped(data: bytes, wrapper: str, name: str, budget: int | None =
                 break
     except (lzma.LZMAError, OSError, EOFError, zlib.error) as exc:
         raise RegistrationError(f"{name}: corrupt or truncated {wrapper} stream ({exc})") from None
+    if not out:
+        raise RegistrationError(f"{name}: empty after {wrapper} decompression")
     return bytes(out)
 
 
@@ -199,6 +201,4 @@ def read_capped(path: Path, name: str, wrapper: str | None = None) -> bytes:
         raise _over_budget(name, "grew while being read to")
     if wrapper is None:
         return data
-    from .compression import unwrap  # decompress_capped, and the empty-stream check
-
-    return unwrap(data, wrapper, name)
+    return decompress_capped(data, wrapper, name, budget)
