@@ -45,6 +45,7 @@ __all__ = [
     "Backend",
     "BackendBase",
     "Prior",
+    "Progress",
     "GaussNewtonSystem",
     "LevelBackend",
     "LevelClouds",
@@ -57,6 +58,8 @@ __all__ = [
 
 Role = Literal["source", "target"]
 Prior = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+#: ``(level, iteration, cost, n_inliers) -> None``: told after every iteration (``RunContext.progress``)
+Progress = Callable[[int, int, float, int], None]
 
 
 @dataclass(frozen=True, eq=False)
@@ -244,6 +247,9 @@ class RunContext:
         ``(H, g, T) -> (H, g)`` adding the Tikhonov / prior-pose terms (``solvers.prior``).
     inspector : Inspector or None
         Receives ``on_level`` / ``on_iteration``; None costs nothing.
+    progress : callable or None
+        ``(level, iteration, cost, n_inliers) -> None``, called after every iteration of our loop
+        (the CLI's progress display of long registrations); None costs nothing.
     """
 
     cfg: ICPConfig
@@ -251,6 +257,7 @@ class RunContext:
     frame: CentredFrame
     prior: Prior | None = None
     inspector: Inspector | None = None
+    progress: Progress | None = None
 
     def level_started(self, lc: LevelClouds) -> None:
         """Tell the inspector a level starts (its clouds are centred: the centroids come along)."""
