@@ -6,13 +6,16 @@ VENV   ?= .venv
 PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 
-.PHONY: demo test test-fast install system-deps lint typecheck check bench clean
+.PHONY: demo test test-fast install system-deps core lint typecheck check bench clean
 
-# Shared libraries Open3D's wheel loads at import time; installed only where missing.
-SYSTEM_LIBS = libgl1 libgomp1 libusb-1.0-0 libegl1 libx11-6
+# Shared libraries Open3D's wheel loads at import time, and what the compiled core builds with
+# (a C++17 compiler, Eigen's headers); installed only where missing.
+SYSTEM_LIBS = libgl1 libgomp1 libusb-1.0-0 libegl1 libx11-6 g++ libeigen3-dev
+# the Python headers of $(PYTHON) itself (Debian's python3-dev only serves Debian's python3)
+PY_HEADERS := $(shell $(PYTHON) -c "import os, sysconfig; print('' if os.path.exists(os.path.join(sysconfig.get_paths()['include'], 'Python.h')) else 'python3-dev')" 2>/dev/null)
 
 system-deps:
-	@missing=""; for p in $(SYSTEM_LIBS); do \
+	@missing="$(PY_HEADERS)"; for p in $(SYSTEM_LIBS); do \
 	  dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
 	if [ -n "$$missing" ]; then \
 	  echo "installing system libraries:$$missing"; \
@@ -20,7 +23,10 @@ system-deps:
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$missing; \
 	fi
 
-$(STAMP): pyproject.toml
+# `pip install -e` builds the compiled core (scikit-build-core runs CMakeLists.txt; cmake and ninja
+# come from PyPI where the machine has none), into build/ so that `make core` recompiles only
+# what changed
+$(STAMP): pyproject.toml CMakeLists.txt
 	$(MAKE) system-deps
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
@@ -30,6 +36,10 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 install: $(STAMP)
+
+# rebuild the compiled core after a C++ change (src/core), into the editable install
+core: install
+	$(PY) -m pip install -q --no-deps --no-build-isolation -e .
 
 demo: install
 	$(VENV)/bin/registration demo

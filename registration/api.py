@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from .backends.base import Progress
 from .config import ICPConfig, resolve_config
 from .globalreg.base import GlobalAlignment, SearchWindow
 from .icp.hooks import Inspector
@@ -27,6 +28,7 @@ def align(
     inspector: Inspector | None = None,
     prior_pose: np.ndarray | None = None,
     prior_information: np.ndarray | None = None,
+    progress: Progress | None = None,
     **overrides: Any,
 ) -> Result:
     """Register ``source`` onto ``target`` and report how well it went.
@@ -58,6 +60,9 @@ def align(
         Receives the loop's progress (see ``registration.viz``).
     prior_pose, prior_information : optional
         A prior on ``T_target_source`` with a (k, k) information matrix (see ``solvers.prior``).
+    progress : callable, optional
+        ``(level, iteration, cost, n_inliers) -> None``, called after every iteration of our loop
+        (the CLI's progress line: ``registration.viz.progress.ProgressLine``).
     **overrides
         Any option of ``ICPConfig``: ``kernel="huber"``, ``kernel_scale=0.05``, ``trim_ratio=0.9``,
         ``max_correspondence_distance=0.5``, ``mutual=True``, ``tikhonov=1e-3``,
@@ -75,7 +80,7 @@ def align(
         For unusable input or configuration, with a one-line message.
     """
     src, tgt, cfg = _inputs(source, target, variant, config, overrides)
-    icp = ICP(cfg, inspector=inspector)
+    icp = ICP(cfg, inspector=inspector, progress=progress)
     window = _window(init, search, src.dim)
     if window is not None:
         if prior_pose is not None:

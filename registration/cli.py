@@ -43,8 +43,9 @@ app = typer.Typer(
 def _version(value: bool) -> None:
     if value:
         from . import __version__
+        from .compiled import status
 
-        typer.echo(f"registration {__version__}")
+        typer.echo(f"registration {__version__} ({status()})")
         raise typer.Exit(EXIT_OK)
 
 
@@ -293,9 +294,7 @@ def align(
                                                     "overlap) | thorough (+ swap and restarts).")] = None,
 ) -> None:
     """Register SOURCE onto TARGET and print the pose and its quality report."""
-    from .api import align as do_align
     from .io.limits import max_points_limit
-    from .types import RegistrationError
 
     is_global = init is not None and init.strip().lower() == "global"
     window = _parse_search(search, is_global)
@@ -315,20 +314,9 @@ def align(
         T0, init_note = _odometry_init(source, target)
     if verbose and not quiet:
         _describe_inputs(cfg, T0, init, init_note, is_global, window)
-    insp = _inspector(rerun, rerun_spawn)
-    try:
-        result = do_align(src, tgt, init="global" if is_global else T0, search=window, config=cfg, inspector=insp)
-    except RegistrationError as exc:
-        _fail(f"{source} onto {target}: {exc}")
-    finally:
-        if insp is not None:
-            insp.close()
-    notes = [] if init_note is None else [f"note: {init_note}"]
-    if plot is not None:
-        from .viz.plots import plot_notes, plot_result
-
-        plot_result(result, src, tgt, path=plot, init=T0)
-        notes += [f"note: {n}" for n in plot_notes(result, src, tgt)]
+    result = _register(src, tgt, "global" if is_global else T0, window, cfg, _inspector(rerun, rerun_spawn),
+                       quiet, f"{source} onto {target}")
+    notes = ([] if init_note is None else [f"note: {init_note}"]) + _core_note(cfg) + _plot(plot, result, src, tgt, T0)
     if save_aligned is not None:
         notes += _save_aligned(save_aligned, result, src)
     if not quiet:  # only once the run has gone through: an error stays a single line
@@ -506,6 +494,44 @@ def _align_inputs(source, target, variant, config, init, backend, voxel, max_dis
     return src, tgt, T0, cfg, choice, warnings
 
 
+def _register(src, tgt, init, window, cfg, insp, quiet: bool, what: str):
+    """``api.align`` with the inspector (closed afterwards) and, unless quiet, the progress line."""
+    from .api import align
+    from .types import RegistrationError
+    from .viz.progress import ProgressLine
+
+    progress = None if quiet else ProgressLine()
+    try:
+        return align(src, tgt, init=init, search=window, config=cfg, inspector=insp, progress=progress)
+    except RegistrationError as exc:
+        _fail(f"{what}: {exc}")
+    finally:
+        if progress is not None:
+            progress.close()
+        if insp is not None:
+            insp.close()
+
+
+def _plot(path: Path | None, result, src, tgt, T0) -> list[str]:
+    """Draw ``--plot`` (when given) and return its notes (what it could not draw)."""
+    if path is None:
+        return []
+    from .viz.plots import plot_notes, plot_result
+
+    plot_result(result, src, tgt, path=path, init=T0)
+    return [f"note: {n}" for n in plot_notes(result, src, tgt)]
+
+
+def _core_note(cfg) -> list[str]:
+    """A note when our loop runs in numpy because the compiled core is not built (no silent slow path)."""
+    from .compiled import PURE_ENV, core, status
+
+    if cfg.backend != "native" or core() is not None or os.environ.get(PURE_ENV, "") not in ("", "0"):
+        return []
+    return [f"note: {status()}; the numpy loop gives the same result, several times slower "
+            "(reinstall with a C++ compiler and Eigen: README, 'Compiled core')"]
+
+
 def _inspector(rerun: Path | None, spawn: bool):
     """A Rerun inspector when a recording or a live viewer is asked for, else None."""
     if rerun is None and not spawn:
@@ -536,6 +562,7 @@ def _save_aligned(path: Path, result, src) -> list[str]:
 def _payload(result, cfg, T0, choice) -> dict:
     """Every Result field, the configuration, the initial pose, the variant choice and the versions."""
     from . import __version__
+    from .compiled import status
 
     payload = result.to_dict()
     payload["config"] = cfg.model_dump()
@@ -543,7 +570,8 @@ def _payload(result, cfg, T0, choice) -> dict:
         payload["init"] = T0.tolist()
     if choice is not None:
         payload["choice"] = choice.as_dict()
-    payload["versions"] = {"registration": __version__, "numpy": np.__version__, "python": sys.version.split()[0]}
+    payload["versions"] = {"registration": __version__, "numpy": np.__version__, "python": sys.version.split()[0],
+                           "loop": status()}
     return payload
 
 

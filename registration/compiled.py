@@ -45,7 +45,7 @@ def _import() -> tuple[ModuleType | None, str]:
                     spec.loader.exec_module(mod)
                     break
             else:
-                return None, f"no _core build in {DEV_ENV}={folder}"
+                return None, f"not found in {DEV_ENV}={folder}"
         else:
             from . import _core as mod  # type: ignore[attr-defined]
     except ImportError as exc:

@@ -6,6 +6,7 @@ folder; the dependencies are the development environment's, reached through one 
 the test needs no network). Everything then runs from a folder outside the repository, and the test
 checks that ``registration`` was imported from the fresh environment, not from the source tree.
 The checks are one test, so that the wheel is built once whatever the number of pytest workers.
+The wheel build compiles the C++ core from scratch (scikit-build-core, in a temporary folder).
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ def installed(tmp_path_factory) -> tuple[Path, Path, dict]:
     assert inst.returncode == 0, inst.stderr[-2000:]
     work = tmp / "elsewhere"
     work.mkdir()
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV", "REGISTRATION_CORE_PATH", "REGISTRATION_PURE_PYTHON")}
     env["PATH"] = f"{bin_dir}{os.pathsep}{env.get('PATH', '')}"
     return bin_dir, work, env
 
@@ -81,6 +82,13 @@ def _imported_from_the_wheel(bin_dir: Path, work: Path, env: dict) -> None:
     assert out.returncode == 0, out.stderr
     path = Path(out.stdout.strip())
     assert path.is_relative_to(bin_dir.parent) and not path.is_relative_to(ROOT), path
+    # the wheel carries the compiled core, and our loop runs on it
+    core = _run([str(bin_dir / "python"), "-c", "from registration import compiled; m = compiled.core(); "
+                 "print(compiled.status()); print(m.__file__)"], work, env)
+    assert core.returncode == 0, core.stderr
+    status, where = core.stdout.split("\n")[:2]
+    assert status == "compiled core", status
+    assert Path(where).is_relative_to(bin_dir.parent), where
 
 
 def _a_bundled_preset_from_the_command_line(bin_dir: Path, work: Path, env: dict) -> None:

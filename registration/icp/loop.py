@@ -18,7 +18,7 @@ import numpy as np
 from .. import lie
 from .._threads import single_blas_thread
 from ..backends import BACKENDS
-from ..backends.base import Backend, LevelOutcome, PreparedCloud, Prior, Pyramid, Role, RunContext
+from ..backends.base import Backend, LevelOutcome, PreparedCloud, Prior, Progress, Pyramid, Role, RunContext
 from ..config.schema import ICPConfig
 from ..preprocess import CentredFrame, FeatureNeeds, centroid, crop_range, drop_invalid, remove_statistical_outliers
 from ..quality.diagnostics import Rerun, diagnose_level
@@ -79,15 +79,20 @@ class ICP:
         The resolved configuration (see ``registration.config.resolve_config``).
     inspector : Inspector or None
         Receives ``on_level`` / ``on_iteration`` / ``on_result``; None (the default) costs nothing.
+    progress : callable or None
+        ``(level, iteration, cost, n_inliers) -> None`` after every iteration of our loop
+        (``RunContext.progress``); None costs nothing.
     """
 
-    def __init__(self, config: ICPConfig, inspector: Inspector | None = None) -> None:
+    def __init__(self, config: ICPConfig, inspector: Inspector | None = None,
+                 progress: Progress | None = None) -> None:
         self.cfg = config
         self.variant = VARIANTS.get(config.variant)
         self.solver = self.variant.solver()
         # the null inspector is dropped here, so the loop builds no states for it at all
         self.inspector = None if isinstance(inspector, NullInspector) else inspector
         self.backend: Backend = BACKENDS.get(config.backend)
+        self.progress = progress
 
     # ------------------------------------------------------------------ the registration
     def register(
@@ -174,7 +179,7 @@ class ICP:
 
     def context(self, frame: CentredFrame, prior: Prior | None = None) -> RunContext:
         """What the backend's ``run`` reads besides the pyramid (configuration, solver, frame, prior, inspector)."""
-        return RunContext(self.cfg, self.solver, frame, prior, self.inspector)
+        return RunContext(self.cfg, self.solver, frame, prior, self.inspector, self.progress)
 
     def diagnose(self, source: Cloud, target: Cloud, T: np.ndarray, init: np.ndarray | None = None) -> Diagnostics:
         """Our diagnostics of the pose ``T`` (``T_target_source``), as ``register`` computes them at its end.
@@ -266,7 +271,7 @@ class ICP:
         """The registrations the thorough verification runs: restarts on the same prepared pair
         (its levels are already prepared), and the swapped pair from scratch."""
         quiet = self.cfg.model_copy(update={"verify": self.cfg.verify.model_copy(update={"mode": "off"})})
-        ctx = RunContext(self.cfg, self.solver, pair.frame, prior, None)
+        ctx = RunContext(self.cfg, self.solver, pair.frame, prior, None, self.progress)
 
         def rerun(T0_centred: np.ndarray) -> LevelOutcome:
             return backend.run(pair.pyramid, T0_centred, ctx)

@@ -1,0 +1,414 @@
+// An exact Euclidean kd-tree (Friedman, Bentley & Finkel, "An algorithm for finding best matches in
+// logarithmic expected time", ACM TOMS 1977) over 2D or 3D target points: the kd-tree matcher of the
+// loop (nearest neighbour within a gate) and the k-nearest search of the preparation (normals).
+//
+// Search: depth first, closer child first, with the incremental distance from the query to the
+// cell of Arya & Mount ("Algorithms for fast vector quantization", DCC 1993): every node keeps the
+// extent of its two children along its split axis, so the bound of the far child replaces one axis
+// term of the running squared distance instead of being recomputed.
+//
+// Results are defined independently of the tree shape, the warm start and the thread count:
+// the nearest point is the one with the smallest (d2, target index), d2 = sum over axes, in axis
+// order, of (q_a - p_a)^2, the same rounding numpy's row sums give. Ties (exactly equal d2) thus go
+// to the smallest target index. scipy's cKDTree and small_gicp leave their tie order undefined, so
+// tests that compare with them use data without ties.
+#pragma once
+
+#include <algorithm>
+#include <cmath>
+#include <cstddef>
+#include <cstdint>
+#include <limits>
+#include <memory>
+#include <numeric>
+#include <stdexcept>
+#include <vector>
+
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+
+#include "matcher.hpp"
+
+namespace regcore {
+
+namespace kdtree_detail {
+
+// Default OpenMP threads for a batch of n queries (threads <= 0 in match / knn). Measured on this
+// machine (2 cores; tests/test_core_association.py has no timing, see the helper's report): one
+// nearest-neighbour query costs ~0.3-1 us, a parallel region ~5-20 us, so two threads pay from a
+// few thousand queries.
+constexpr std::size_t kParallelFrom = 4000;
+// Query points per dynamic chunk: large enough to amortise the scheduler, small enough to balance
+// far-off queries (which search longer) between threads.
+constexpr int kChunk = 256;
+// Build subtrees as OpenMP tasks above this many points (below, a task costs more than it saves).
+constexpr std::size_t kParallelBuildFrom = 50000;
+
+inline int default_threads(std::size_t n) {
+#ifdef _OPENMP
+  return n >= kParallelFrom ? omp_get_max_threads() : 1;
+#else
+  (void)n;
+  return 1;
+#endif
+}
+
+inline int resolve_threads(int threads, std::size_t n) {
+  int t = threads > 0 ? threads : default_threads(n);
+#ifndef _OPENMP
+  t = 1;
+#endif
+  return std::max(1, t);
+}
+
+// Runs body(i) for i in [0, n), on t threads with dynamic chunks (t == 1: no parallel region).
+template <class Body>
+inline void parallel_for(std::size_t n, int t, const Body& body) {
+  if (t <= 1 || n < static_cast<std::size_t>(2 * kChunk)) {
+    for (std::size_t i = 0; i < n; ++i) body(i);
+    return;
+  }
+  const std::int64_t nn = static_cast<std::int64_t>(n);
+#pragma omp parallel for schedule(dynamic, kChunk) num_threads(t)
+  for (std::int64_t i = 0; i < nn; ++i) body(static_cast<std::size_t>(i));
+}
+
+}  // namespace kdtree_detail
+
+template <int D>
+class KdTree : public Matcher {
+  static_assert(D == 2 || D == 3, "KdTree is for 2D and 3D points");
+
+ public:
+  // Points per leaf: measured (2D and 3D, 1-NN, 5k-100k points) between 4 and 32; 8 is fastest
+  // or within noise of it.
+  static constexpr std::uint32_t kLeafSize = 8;
+
+  // points: n x D row-major (copied; the tree keeps its own, reordered, copy). threads: for the
+  // build (<= 0: parallel above kParallelBuildFrom points).
+  KdTree(const double* points, std::size_t n, int threads = 0) : n_(n) {
+    if (n > static_cast<std::size_t>(std::numeric_limits<std::uint32_t>::max() / 2))
+      throw std::length_error("KdTree: too many points");
+    order_.resize(n);
+    std::iota(order_.begin(), order_.end(), std::uint32_t{0});
+    src_ = points;  // only during the build
+    nodes_.resize(count_nodes(n));
+    if (n > 0) {
+      int t = threads > 0 ? threads : (n >= kdtree_detail::kParallelBuildFrom ? 0 : 1);
+#ifdef _OPENMP
+      if (t != 1) {
+#pragma omp parallel num_threads(t > 0 ? t : omp_get_max_threads())
+#pragma omp single nowait
+        build(0, 0, static_cast<std::uint32_t>(n), true);
+      } else {
+        build(0, 0, static_cast<std::uint32_t>(n), false);
+      }
+#else
+      (void)t;
+      build(0, 0, static_cast<std::uint32_t>(n), false);
+#endif
+    }
+    // the points in tree order: a leaf's points are contiguous in memory
+    pts_.resize(n * D);
+    index_.resize(n);
+    inv_.resize(n);  // input index -> tree order, for point_by_index (the warm start)
+    for (std::size_t i = 0; i < n; ++i) {
+      const std::uint32_t o = order_[i];
+      for (int a = 0; a < D; ++a) pts_[i * D + a] = points[static_cast<std::size_t>(o) * D + a];
+      index_[i] = static_cast<std::int64_t>(o);
+      inv_[o] = static_cast<std::uint32_t>(i);
+    }
+    src_ = nullptr;
+    std::vector<std::uint32_t>().swap(order_);
+  }
+
+  int dim() const override { return D; }
+  std::size_t size() const override { return n_; }
+
+  // The nearest target point of each query within max_dist (Matcher::match): dist[i] = sqrt(d2)
+  // and idx[i] its target index when dist[i] <= max_dist, else +inf / -1. prev[i] >= 0 (the
+  // previous iteration's match) seeds the search with that point's distance as the current best,
+  // which prunes most of the tree when the pose moved little; the answer is the same.
+  void match(const double* query, std::size_t n, double max_dist, double* dist, std::int64_t* idx,
+             const std::int64_t* prev, int threads) const override {
+    const int t = kdtree_detail::resolve_threads(threads, n);
+    const double inf = std::numeric_limits<double>::infinity();
+    // Search bound on d2, a little above max_dist^2 so that no point with sqrt(d2) <= max_dist is
+    // pruned by the rounding of the square; the exact test dist <= max_dist is made at the end.
+    const double bound = std::isfinite(max_dist) ? max_dist * max_dist * (1.0 + 1e-12) : inf;
+    if (!(max_dist >= 0.0) || n_ == 0) {  // negative or NaN gate: nothing can match
+      for (std::size_t i = 0; i < n; ++i) {
+        dist[i] = inf;
+        idx[i] = -1;
+      }
+      return;
+    }
+    kdtree_detail::parallel_for(n, t, [&](std::size_t i) {
+      const double* q = query + i * D;
+      double best = bound;
+      std::int64_t bi = -1;
+      if (prev != nullptr && prev[i] >= 0 && static_cast<std::size_t>(prev[i]) < n_) {
+        const double d2 = dist2(q, point_by_index(prev[i]));
+        if (d2 <= best) {
+          best = d2;
+          bi = prev[i];
+        }
+      }
+      double off[D] = {};
+      nearest(0, q, 0.0, off, best, bi);
+      const double d = std::sqrt(best);
+      if (bi >= 0 && d <= max_dist) {
+        dist[i] = d;
+        idx[i] = bi;
+      } else {
+        dist[i] = inf;
+        idx[i] = -1;
+      }
+    });
+  }
+
+  // The k nearest target points of each of the n queries (n x D row-major), sorted by (d2, index)
+  // ascending: idx / d2 are n x k row-major. The caller clamps k to [1, size()] (with k > size()
+  // the missing entries would be -1 / +inf). threads <= 0: the default for n queries.
+  void knn(const double* query, std::size_t n, int k, std::int64_t* idx, double* d2, int threads) const {
+    const int t = kdtree_detail::resolve_threads(threads, n);
+    const std::size_t kk = static_cast<std::size_t>(std::max(k, 0));
+    if (kk == 0) return;
+    kdtree_detail::parallel_for(n, t, [&](std::size_t i) {
+      const double* q = query + i * D;
+      std::int64_t* ri = idx + i * kk;
+      double* rd = d2 + i * kk;
+      for (std::size_t j = 0; j < kk; ++j) {
+        ri[j] = -1;
+        rd[j] = std::numeric_limits<double>::infinity();
+      }
+      double off[D] = {};
+      k_nearest(0, q, 0.0, off, kk, ri, rd);
+    });
+  }
+
+  // The target point with index j (as given to the constructor), D coordinates.
+  const double* point_by_index(std::int64_t j) const { return &pts_[static_cast<std::size_t>(inv_[j]) * D]; }
+
+ private:
+  // Preorder layout: the left child of node i is i + 1, its right child is `right`. A leaf
+  // (axis < 0) holds the tree-ordered points [begin, end). An inner node splits along `axis`:
+  // every left point has coordinate <= lo, every right point >= hi (lo <= hi).
+  struct Node {
+    double lo, hi;
+    std::uint32_t begin, end;  // leaf: point range; inner: end = right child
+    std::int32_t axis;
+  };
+
+  static double dist2(const double* q, const double* p) {
+    // in axis order, as numpy sums the squared differences of a row
+    double s = (q[0] - p[0]) * (q[0] - p[0]);
+    for (int a = 1; a < D; ++a) s += (q[a] - p[a]) * (q[a] - p[a]);
+    return s;
+  }
+
+  // Nodes of a subtree of c points: a leaf up to kLeafSize, else a node and two halves.
+  static std::size_t count_nodes(std::size_t c) {
+    if (c <= kLeafSize) return 1;
+    const std::size_t l = c / 2;
+    // both halves of an odd count differ by one: memoisation is not needed for the depth (~log2 c)
+    return 1 + count_nodes(l) + count_nodes(c - l);
+  }
+
+  void build(std::size_t node, std::uint32_t begin, std::uint32_t end, bool tasks) {
+    Node& nd = nodes_[node];
+    const std::uint32_t c = end - begin;
+    if (c <= kLeafSize) {
+      nd.axis = -1;
+      nd.begin = begin;
+      nd.end = end;
+      nd.lo = nd.hi = 0.0;
+      return;
+    }
+    // split along the widest extent of the points (a median split keeps the tree balanced)
+    double mn[D], mx[D];
+    for (int a = 0; a < D; ++a) mn[a] = mx[a] = coord(order_[begin], a);
+    for (std::uint32_t i = begin + 1; i < end; ++i) {
+      for (int a = 0; a < D; ++a) {
+        const double v = coord(order_[i], a);
+        mn[a] = std::min(mn[a], v);
+        mx[a] = std::max(mx[a], v);
+      }
+    }
+    int axis = 0;
+    for (int a = 1; a < D; ++a)
+      if (mx[a] - mn[a] > mx[axis] - mn[axis]) axis = a;
+    const std::uint32_t mid = begin + c / 2;
+    std::nth_element(order_.begin() + begin, order_.begin() + mid, order_.begin() + end,
+                     [&](std::uint32_t x, std::uint32_t y) { return coord(x, axis) < coord(y, axis); });
+    double lo = coord(order_[begin], axis);
+    for (std::uint32_t i = begin + 1; i < mid; ++i) lo = std::max(lo, coord(order_[i], axis));
+    nd.axis = axis;
+    nd.lo = lo;
+    nd.hi = coord(order_[mid], axis);
+    const std::size_t right = node + 1 + count_nodes(mid - begin);
+    nd.begin = begin;
+    nd.end = static_cast<std::uint32_t>(right);
+    if (tasks && c >= kdtree_detail::kParallelBuildFrom / 2) {
+#pragma omp task default(shared) firstprivate(node, begin, mid)
+      build(node + 1, begin, mid, tasks);
+      build(right, mid, end, tasks);
+#pragma omp taskwait
+    } else {
+      build(node + 1, begin, mid, false);
+      build(right, mid, end, false);
+    }
+  }
+
+  double coord(std::uint32_t i, int a) const { return src_[static_cast<std::size_t>(i) * D + a]; }
+
+  // Prune a cell whose lower bound exceeds the current best. The bound is kept incrementally
+  // (a few additions and subtractions per level), so it may exceed the true squared distance to
+  // the cell by a few ulps; the margin keeps the search exact. Cells at exactly the best distance
+  // are visited: they may hold a tie with a smaller index.
+  static bool prune(double cell_d2, double best) { return cell_d2 * (1.0 - 1e-12) > best; }
+
+  void nearest(std::size_t node, const double* q, double cell_d2, double* off, double& best,
+               std::int64_t& bi) const {
+    const Node& nd = nodes_[node];
+    if (nd.axis < 0) {
+      for (std::uint32_t i = nd.begin; i < nd.end; ++i) {
+        const double d2 = dist2(q, &pts_[static_cast<std::size_t>(i) * D]);
+        if (d2 < best || (d2 == best && (bi < 0 || index_[i] < bi))) {
+          best = d2;
+          bi = index_[i];
+        }
+      }
+      return;
+    }
+    const int a = nd.axis;
+    const double v = q[a];
+    const double dl = v - nd.lo;  // > 0: q is right of the left child's extent
+    const double dh = nd.hi - v;  // > 0: q is left of the right child's extent
+    std::size_t near_child, far_child;
+    double far_off;
+    if (dl < dh) {  // closer to the left child
+      near_child = node + 1;
+      far_child = nd.end;
+      far_off = dh > 0.0 ? dh * dh : 0.0;
+    } else {
+      near_child = nd.end;
+      far_child = node + 1;
+      far_off = dl > 0.0 ? dl * dl : 0.0;
+    }
+    nearest(near_child, q, cell_d2, off, best, bi);
+    const double old = off[a];
+    const double far_d2 = cell_d2 + far_off - old;
+    if (!prune(far_d2, best)) {
+      off[a] = far_off;
+      nearest(far_child, q, far_d2, off, best, bi);
+      off[a] = old;
+    }
+  }
+
+  // k-nearest: rd / ri hold the k best so far, sorted by (d2, index); rd[k-1] is the bound.
+  void k_nearest(std::size_t node, const double* q, double cell_d2, double* off, std::size_t k,
+                 std::int64_t* ri, double* rd) const {
+    const Node& nd = nodes_[node];
+    if (nd.axis < 0) {
+      for (std::uint32_t i = nd.begin; i < nd.end; ++i) {
+        const double d2 = dist2(q, &pts_[static_cast<std::size_t>(i) * D]);
+        const std::int64_t id = index_[i];
+        if (!less(d2, id, rd[k - 1], ri[k - 1])) continue;
+        std::size_t j = k - 1;  // insertion into the sorted list
+        while (j > 0 && less(d2, id, rd[j - 1], ri[j - 1])) {
+          rd[j] = rd[j - 1];
+          ri[j] = ri[j - 1];
+          --j;
+        }
+        rd[j] = d2;
+        ri[j] = id;
+      }
+      return;
+    }
+    const int a = nd.axis;
+    const double v = q[a];
+    const double dl = v - nd.lo;
+    const double dh = nd.hi - v;
+    std::size_t near_child, far_child;
+    double far_off;
+    if (dl < dh) {
+      near_child = node + 1;
+      far_child = nd.end;
+      far_off = dh > 0.0 ? dh * dh : 0.0;
+    } else {
+      near_child = nd.end;
+      far_child = node + 1;
+      far_off = dl > 0.0 ? dl * dl : 0.0;
+    }
+    k_nearest(near_child, q, cell_d2, off, k, ri, rd);
+    const double old = off[a];
+    const double far_d2 = cell_d2 + far_off - old;
+    if (!prune(far_d2, rd[k - 1])) {
+      off[a] = far_off;
+      k_nearest(far_child, q, far_d2, off, k, ri, rd);
+      off[a] = old;
+    }
+  }
+
+  // (d2, index) lexicographic; index -1 (an empty slot) is larger than any point at +inf
+  static bool less(double d2, std::int64_t i, double d2b, std::int64_t ib) {
+    return d2 < d2b || (d2 == d2b && (ib < 0 || i < ib));
+  }
+
+  std::size_t n_;
+  const double* src_ = nullptr;       // the constructor's points, during the build only
+  std::vector<std::uint32_t> order_;  // tree order -> input index, during the build only
+  std::vector<Node> nodes_;
+  std::vector<double> pts_;           // n x D, tree order
+  std::vector<std::int64_t> index_;   // tree order -> input index
+  std::vector<std::uint32_t> inv_;    // input index -> tree order
+};
+
+// The tree of either dimension behind one type: what Python's _core.KdTree holds, and what the
+// loop receives as a Matcher (tree2() / tree3() give the typed tree, e.g. for knn).
+class AnyKdTree : public Matcher {
+ public:
+  // points: n x d row-major (d = 2 or 3); threads: build threads and the default for queries
+  // (<= 0: by batch size, kdtree_detail::default_threads).
+  AnyKdTree(const double* points, std::size_t n, int d, int threads = 0) : threads_(threads) {
+    if (d == 2)
+      t2_ = std::make_unique<KdTree<2>>(points, n, threads);
+    else if (d == 3)
+      t3_ = std::make_unique<KdTree<3>>(points, n, threads);
+    else
+      throw std::invalid_argument("KdTree: points must be 2D or 3D");
+  }
+
+  int dim() const override { return t2_ ? 2 : 3; }
+  std::size_t size() const override { return t2_ ? t2_->size() : t3_->size(); }
+  int threads() const { return threads_; }
+
+  void match(const double* query, std::size_t n, double max_dist, double* dist, std::int64_t* idx,
+             const std::int64_t* prev, int threads) const override {
+    const int t = threads > 0 ? threads : threads_;
+    if (t2_)
+      t2_->match(query, n, max_dist, dist, idx, prev, t);
+    else
+      t3_->match(query, n, max_dist, dist, idx, prev, t);
+  }
+
+  void knn(const double* query, std::size_t n, int k, std::int64_t* idx, double* d2, int threads) const {
+    const int t = threads > 0 ? threads : threads_;
+    if (t2_)
+      t2_->knn(query, n, k, idx, d2, t);
+    else
+      t3_->knn(query, n, k, idx, d2, t);
+  }
+
+  const KdTree<2>* tree2() const { return t2_.get(); }
+  const KdTree<3>* tree3() const { return t3_.get(); }
+
+ private:
+  int threads_;
+  std::unique_ptr<KdTree<2>> t2_;
+  std::unique_ptr<KdTree<3>> t3_;
+};
+
+}  // namespace regcore
