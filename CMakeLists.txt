@@ -17,7 +17,10 @@ execute_process(
   OUTPUT_STRIP_TRAILING_WHITESPACE OUTPUT_VARIABLE nanobind_ROOT)
 find_package(nanobind CONFIG REQUIRED)
 # Eigen: the small fixed-size algebra (6x6 systems, their symmetric eigen-decomposition)
-find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+find_package(Eigen3 3.3 NO_MODULE)
+if(NOT Eigen3_FOUND)
+  message(FATAL_ERROR "the compiled core needs the Eigen 3.3+ headers: apt-get install libeigen3-dev (Debian), dnf install eigen3-devel (Fedora/RHEL), or set Eigen3_DIR")
+endif()
 find_package(OpenMP)
 
 # The parts of the module, one source file each (src/core/<part>.cpp, which binds its functions

@@ -62,7 +62,8 @@ def installed(tmp_path_factory) -> tuple[Path, Path, dict]:
     assert inst.returncode == 0, inst.stderr[-2000:]
     work = tmp / "elsewhere"
     work.mkdir()
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV", "REGISTRATION_CORE_PATH", "REGISTRATION_PURE_PYTHON")}
+    dropped = ("PYTHONPATH", "VIRTUAL_ENV", "REGISTRATION_CORE_PATH", "REGISTRATION_PURE_PYTHON")
+    env = {k: v for k, v in os.environ.items() if k not in dropped}
     env["PATH"] = f"{bin_dir}{os.pathsep}{env.get('PATH', '')}"
     return bin_dir, work, env
 
