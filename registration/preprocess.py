@@ -8,7 +8,7 @@ from typing import Any, Literal, Protocol
 import numpy as np
 from scipy.spatial import cKDTree
 
-from . import lie
+from . import compiled, lie
 from .types import Cloud, RegistrationError
 
 __all__ = [
@@ -189,23 +189,48 @@ def _neighbours(points: np.ndarray, k: int) -> np.ndarray:
     return nbr.reshape(points.shape[0], k)
 
 
-def pca_normals(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+def _c_points(points: np.ndarray) -> np.ndarray:
+    """``points`` as the C-contiguous float64 array the compiled core reads (no copy when it is one)."""
+    return np.ascontiguousarray(points, dtype=np.float64)
+
+
+def _core_threads(threads: int | None) -> int:
+    """The core's thread argument: ``threads``, or 0 (None: all cores where the work is large enough)."""
+    return 0 if threads is None else int(threads)
+
+
+def pca_normals(points: np.ndarray, k: int, threads: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Normals from a PCA of the k nearest neighbours (Hoppe et al., SIGGRAPH 1992).
 
     Parameters
     ----------
     points : (N, d) array
+        Points, d = 2 or 3 (any frame, any units).
     k : int
         Neighbourhood size (the point itself included).
+    threads : int, optional
+        Threads of the compiled core (None: all cores on large clouds).
 
     Returns
     -------
     normals : (N, d) array
-        Unit eigenvector of the smallest eigenvalue (unoriented).
+        Unit eigenvector of the smallest eigenvalue (unoriented: the compiled core and numpy may
+        give opposite signs).
     linearity : (N,) array
         ``1 - lambda_min / lambda_next`` in [0, 1]: 1 on a clean line (2D) or plane (3D), 0 when
         the neighbourhood is isotropic and the normal is meaningless.
+
+    Notes
+    -----
+    With the compiled core (``registration.compiled``) the covariance of each neighbourhood is
+    decomposed in C++ (Jacobi's method in 3D, the closed form in 2D): normals and linearity within
+    ~1e-12 of numpy's ``eigh`` wherever the k-th neighbour is not tied in distance with the next
+    (ties are broken by index there, arbitrarily by ``cKDTree`` here).
     """
+    core = compiled.core()
+    if core is not None and points.shape[0] > 0:
+        normals, linearity = core.pca_normals(_c_points(points), int(k), _core_threads(threads))
+        return normals, linearity
     evals, evecs, _ = _pca(points, _neighbours(points, k))
     normals = evecs[:, :, 0]
     linearity = 1.0 - evals[:, 0] / np.maximum(evals[:, 1], 1e-300)
@@ -245,22 +270,47 @@ def scan_normals(cloud: Cloud, max_gap: float = 0.3) -> tuple[np.ndarray, np.nda
     return normals, (good & (ok_prev | ok_next)).astype(float)
 
 
-def gicp_covariances(points: np.ndarray, k: int, eps: float = 1e-3) -> np.ndarray:
+def gicp_covariances(points: np.ndarray, k: int, eps: float = 1e-3, threads: int | None = None) -> np.ndarray:
     """Plane-regularised covariances for GICP (Segal et al. 2009, section III.B).
 
     Each neighbourhood's covariance keeps its eigenvectors but has its eigenvalues replaced by
     ``(eps, 1, 1)`` (3D) or ``(eps, 1)`` (2D), smallest first: the point is a small disc (segment)
     of the local surface, whatever its sampling density.
 
+    Parameters
+    ----------
+    points : (N, d) array
+        Points, d = 2 or 3 (any frame, any units).
+    k : int
+        Neighbourhood size (the point itself included).
+    eps : float
+        Variance along the normal relative to the in-plane variance 1.
+    threads : int, optional
+        Threads of the compiled core (None: all cores on large clouds).
+
     Returns
     -------
     (N, d, d) array
+        With the compiled core: ``I - (1 - eps) n n^T`` of its ``pca_normals`` (the same matrix,
+        as the other eigenvalues are all 1), within ~1e-12 of the numpy path.
     """
+    core = compiled.core()
+    if core is not None and points.shape[0] > 0:
+        normals, _ = core.pca_normals(_c_points(points), int(k), _core_threads(threads))
+        return _plane_covariances_nd(normals, eps)
     _, evecs, _ = _pca(points, _neighbours(points, k))
     d = points.shape[1]
     lam = np.ones(d)
     lam[0] = eps
     return np.einsum("nij,j,nkj->nik", evecs, lam, evecs)
+
+
+def _plane_covariances_nd(normals: np.ndarray, eps: float) -> np.ndarray:
+    """``I - (1 - eps) n n^T`` for (N, d) unit normals, d = 2 or 3: (N, d, d)."""
+    d = normals.shape[1]
+    C = -(1.0 - eps) * (normals[:, :, None] * normals[:, None, :])
+    C[:, range(d), range(d)] += 1.0
+    return C
 
 
 def stride(cloud: Cloud, step: int) -> Cloud:
@@ -299,14 +349,35 @@ def remove_statistical_outliers(cloud: Cloud, neighbors: int, std_ratio: float) 
     return (cloud.select(keep) if n_drop else cloud), n_drop
 
 
-def voxel_downsample(cloud: Cloud, voxel: float) -> Cloud:
+def voxel_downsample(cloud: Cloud, voxel: float, threads: int | None = None) -> Cloud:
     """Average the points in each ``voxel``-sized cube (square in 2D); per-point fields are dropped.
 
     Uses Open3D's ``voxel_down_sample`` (2D points are lifted to z = 0 and back). Open3D returns
     the voxels in hash order; they are put in Morton (Z-curve) order of their voxel cells
     (``spatial_order``) so that consecutive points are neighbours in space, which makes every later
     batch kd-tree query of these points cache-friendly (docs/measurements.md, "Preparation").
+
+    Parameters
+    ----------
+    cloud : Cloud
+        N points, d = 2 or 3 (any frame; ``voxel`` in its units).
+    voxel : float
+        Edge of the voxel (> 0).
+    threads : int, optional
+        Threads of the compiled core (None: all cores on large clouds).
+
+    Returns
+    -------
+    Cloud
+        The M voxel centroids, in ``spatial_order(centroids, voxel)`` order. The compiled core
+        (``registration.compiled``) computes the same grid and sums (bit-identical centroids, same
+        order); it falls back to Open3D for grids beyond 2**63 cells.
     """
+    core = compiled.core()
+    if core is not None:
+        down = core.voxel_downsample(_c_points(cloud.points), float(voxel), _core_threads(threads))
+        if down is not None:
+            return Cloud(down)
     down = np.asarray(_to_o3d(cloud.points).voxel_down_sample(voxel).points)[:, : cloud.dim]
     return Cloud(np.ascontiguousarray(down[spatial_order(down, voxel)]))
 
@@ -340,7 +411,9 @@ def spatial_order(points: np.ndarray, cell: float) -> np.ndarray:
     Returns
     -------
     (N,) int array
-        Indices such that ``points[order]`` visits the cells along a Z-curve.
+        Indices such that ``points[order]`` visits the cells along a Z-curve. Points in one cell
+        are ordered by (x, y, z) lexicographically, then by index: a total order, the same as the
+        compiled core's (``_core.spatial_order``).
     """
     n, dim = points.shape
     if n < 2:
@@ -353,11 +426,62 @@ def spatial_order(points: np.ndarray, cell: float) -> np.ndarray:
     key = _spread_bits((cols[0] - lo[0]) / cell, dim)
     for a in range(1, dim):
         key |= _spread_bits((cols[a] - lo[a]) / cell, dim) << np.uint64(a)
-    return np.argsort(key)  # introsort: deterministic, and faster than a stable sort of uint64 keys
+    order = np.argsort(key)  # introsort: faster than a stable sort of uint64 keys; ties fixed below
+    return _break_ties(order, key, points)
 
 
-def o3d_normals(points: np.ndarray, k: int) -> np.ndarray:
-    """3D normals from Open3D's ``estimate_normals`` with k nearest neighbours (unoriented)."""
+def _break_ties(order: np.ndarray, key: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``order`` (sorting ``key``) with each run of equal keys sorted by (x, y, z, index).
+
+    Only the tied points are sorted again (a few percent of the voxels: two centroids in one
+    Morton cell), so the total order costs little more than the argsort.
+    """
+    ks = key[order]
+    tied = ks[1:] == ks[:-1]
+    if not tied.any():
+        return order
+    in_run = np.zeros(order.size, dtype=bool)
+    in_run[1:] = tied
+    in_run[:-1] |= tied
+    pos = np.flatnonzero(in_run)
+    sub = order[pos]
+    ksub, x = key[sub], points[sub, 0]
+    # np.lexsort: the last key is the primary one; the runs stay in their key's positions. By x
+    # first (half the voxels at 0.25 m share a Morton cell with another one: the full five-key
+    # sort would cost twice as much), then all keys where x ties too (rare)
+    r = np.lexsort((x, ksub))
+    if np.any((ksub[r][1:] == ksub[r][:-1]) & (x[r][1:] == x[r][:-1])):
+        coords = [points[sub, a] for a in reversed(range(points.shape[1]))]
+        r = np.lexsort((sub, *coords, ksub))
+    order[pos] = sub[r]
+    return order
+
+
+def o3d_normals(points: np.ndarray, k: int, threads: int | None = None) -> np.ndarray:
+    """3D normals from Open3D's ``estimate_normals`` with k nearest neighbours (unoriented).
+
+    Parameters
+    ----------
+    points : (N, 3) array
+        Points (2D ones are lifted to z = 0, as Open3D does).
+    k : int
+        Neighbourhood size (the point itself included).
+    threads : int, optional
+        Threads of the compiled core (None: all cores on large clouds).
+
+    Returns
+    -------
+    (N, 3) array
+        Unit normals, with Open3D's signs. The compiled core follows Open3D's method (the
+        covariance from raw moments of the k nearest, Eberly's closed-form eigensolver): the same
+        bits wherever both find the same neighbours in the same order; where the k-th neighbour
+        is tied in distance with the next, the two may pick different ones.
+    """
+    core = compiled.core()
+    if core is not None:
+        p3 = points if points.shape[1] == 3 else np.column_stack([points, np.zeros(len(points))])
+        normals: np.ndarray = core.normals(_c_points(p3), int(k), _core_threads(threads))
+        return normals
     import open3d as o3d
 
     pc = _to_o3d(points)
@@ -387,14 +511,30 @@ def plane_covariances(normals: np.ndarray, eps: float = 1e-3) -> np.ndarray:
     return C
 
 
-def o3d_gicp_covariances(points: np.ndarray, k: int, eps: float = 1e-3) -> np.ndarray:
+def o3d_gicp_covariances(points: np.ndarray, k: int, eps: float = 1e-3, threads: int | None = None) -> np.ndarray:
     """Plane-regularised GICP covariances from Open3D's normals of k neighbours (``plane_covariances``).
 
     Same matrices as an eigen-decomposition of Open3D's ``estimate_covariances`` with the
     eigenvalues replaced by ``(eps, 1, 1)`` (Open3D solves the 3x3 eigenproblem in closed form for
     its normals), in a third of the time (docs/measurements.md, "Preparation").
+
+    Parameters
+    ----------
+    points : (N, 3) array
+        Points (any frame, any units).
+    k : int
+        Neighbourhood size (the point itself included).
+    eps : float
+        Variance along the normal relative to the in-plane variance 1.
+    threads : int, optional
+        Threads of the compiled core's normals (None: all cores on large clouds).
+
+    Returns
+    -------
+    (N, 3, 3) array
+        ``I - (1 - eps) n n^T`` of :func:`o3d_normals` (compiled core or Open3D).
     """
-    return plane_covariances(o3d_normals(points, k), eps)
+    return plane_covariances(o3d_normals(points, k, threads), eps)
 
 
 def translation(v: np.ndarray) -> np.ndarray:

@@ -12,7 +12,8 @@ import platform
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -223,3 +224,53 @@ def fmt_ms(seconds: float | None) -> str:
         return "-"
     ms = seconds * 1e3
     return f"{ms:.2f}" if ms < 10 else f"{ms:.1f}" if ms < 1000 else f"{ms:.0f}"
+
+
+# ----------------------------------------------------------------------------- added for the compiled core
+#: the two implementations of our loop: the compiled core (``registration._core``) and the numpy reference
+IMPLS = ("core", "numpy")
+
+
+def core_status() -> tuple[bool, str]:
+    """Whether the compiled core loads, and ``registration.compiled.status()`` with the numpy switch cleared.
+
+    This is what the "core" rows run (they clear ``REGISTRATION_PURE_PYTHON`` themselves, see
+    ``implementation``), whatever the variable says in the benchmark's own environment.
+    """
+    from registration import compiled
+
+    with implementation("core"):
+        return compiled.core() is not None, compiled.status()
+
+
+@contextmanager
+def implementation(impl: str) -> Iterator[None]:
+    """Run the body with our loop's implementation ``impl``: ``"numpy"`` sets ``REGISTRATION_PURE_PYTHON=1``,
+    ``"core"`` removes it (``registration.compiled`` reads it at every registration); restored afterwards.
+
+    Enter it outside a timer: it costs a ``putenv``, which is not the registration's.
+    """
+    from registration.compiled import PURE_ENV
+
+    if impl not in IMPLS:
+        raise ValueError(f"implementation {impl!r}: one of {IMPLS}")
+    old = os.environ.get(PURE_ENV)
+    if impl == "numpy":
+        os.environ[PURE_ENV] = "1"
+    else:
+        os.environ.pop(PURE_ENV, None)
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop(PURE_ENV, None)
+        else:
+            os.environ[PURE_ENV] = old
+
+
+def core_rows(available: bool, text: str) -> list[tuple[str, str]]:
+    """Header rows saying what the "core" and "numpy" rows run."""
+    return [
+        ('"core" rows', text + ("" if available else "  -> the core rows are printed as 'not built'")),
+        ('"numpy" rows', "numpy loop (REGISTRATION_PURE_PYTHON=1 set around each timed call)"),
+    ]

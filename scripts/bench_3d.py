@@ -1,12 +1,17 @@
 """3D speed benchmark of ``registration`` against Open3D, small_gicp and KISS-ICP, with the issue's target ratios.
 
-Run: ``cd /work/main && .venv/bin/python scripts/bench_3d.py`` (about 5-8 min on 2 cores;
-``--quick`` for a < 60 s smoke run: lidar-0.25 and sim-0.25 only, 2 repeats; ``--help`` for options).
-Nothing is written; everything is printed. The script re-executes itself once with
-``OMP_NUM_THREADS`` / ``OPENBLAS_NUM_THREADS`` / ``MKL_NUM_THREADS`` = ``--threads`` (BLAS reads
-them at import), sets ``open3d.utility.set_max_threads(--threads)`` (Open3D ignores
-``OMP_NUM_THREADS``), and passes the same count to small_gicp (``num_threads``), KISS-ICP
-(``max_num_threads``) and our configs (``threads``). Default: 2 threads for everyone.
+Run: ``cd /work/main && .venv/bin/python scripts/bench_3d.py`` (about 6-10 min on 2 cores;
+``--quick`` for a 1-2 min smoke run: lidar-0.25 and sim-0.25 only, 2 repeats, numpy twins of
+trim + Huber and GICP only; ``--help`` for options). Nothing is written; everything is printed.
+The header says what the "core" rows run (``registration.compiled.status()`` with
+``REGISTRATION_PURE_PYTHON`` cleared); when the compiled core is not available our native (core)
+rows are printed as "not built" and the targets on them as MISS.
+
+The script re-executes itself once with ``OMP_NUM_THREADS`` / ``OPENBLAS_NUM_THREADS`` /
+``MKL_NUM_THREADS`` = ``--threads`` (BLAS reads them at import), sets
+``open3d.utility.set_max_threads(--threads)`` (Open3D ignores ``OMP_NUM_THREADS``), and passes the
+same count to small_gicp (``num_threads``), KISS-ICP (``max_num_threads``) and our configs
+(``threads``). Default: 2 threads for everyone.
 
 Workloads (x_target = T x_source; errors are those of ``T_ref^-1 T_est``: translation norm in m,
 rotation angle in degrees)
@@ -27,7 +32,7 @@ rotation angle in degrees)
 
 Methods (the ICP objects, loaded clouds and any converted inputs are built outside the timers)
 ----------------------------------------------------------------------------------------------
-* ``ours native|open3d|open3d_tensor|small_gicp``: ``ICP(resolve_config(variant=v, voxel_size=...,
+* ``ours native (core)|open3d|open3d_tensor|small_gicp``: ``ICP(resolve_config(variant=v, voxel_size=...,
   threads=n, backend=b)).register(source, target, init)`` with the variant's (backend's)
   recommended defaults, for point_to_point / point_to_plane / gicp (open3d_tensor: no gicp, and
   only at voxels >= ``--tensor-min-voxel``); small_gicp gicp with ``vgicp_resolution=--vgicp-voxel``
@@ -43,7 +48,13 @@ Methods (the ICP objects, loaded clouds and any converted inputs are built outsi
   diagnostics. Of ``reg``, ``loop`` is the backend's ``run`` (our loop, or the library call plus
   its conversions and checks), ``diag`` is ``ICP.result`` (one association or the backend's own
   final system, Hessian, covariance, degeneracy, quality gates at the final pose), which the peers
-  do not compute.
+  do not compute. All of these run with ``REGISTRATION_PURE_PYTHON`` removed from the environment
+  (the compiled core's preparation serves the other backends too).
+* ``ours native (numpy)``: the numpy-loop twin of every native configuration above (``--quick``:
+  of trim + Huber and GICP only; ``--no-numpy``: none), the same configuration and inputs with
+  ``REGISTRATION_PURE_PYTHON=1`` set around the timed call (``_bench_common.implementation``,
+  outside the timer; the variable is read at every registration). The "core vs numpy" table gives
+  the ratios and the pose difference of the warm-up runs (the numpy loop is the reference).
 * ``direct, our inputs`` (for target 2): exactly the library calls our Open3D / small_gicp
   backend makes, with the same parameters, on the same prepared (centred, downsampled) points,
   normals and covariances our preparation produced (prepared outside the timer; Open3D's GICP gets
@@ -96,16 +107,21 @@ level after 0.1-1 s idle took 0.7-6 ms (0.6-0.7 ms back to back), and a short bu
 each run did not remove it reliably, so ratios of methods of a few milliseconds are the least
 trustworthy figures here.
 
-Targets (measured in this run, one row per workload, PASS / MISS with the figure)
---------------------------------------------------------------------------------
-(1) our native point_to_plane with trimming + Huber: ``reg`` <= 1.0x the ``reg`` of Open3D's plain
-    ``registration_icp`` point-to-plane, at equal or better accuracy (both errors <= Open3D's +
-    1 mm / 0.01 deg).
-(2) ``reg`` of each Open3D / Open3D tensor / small_gicp backend configuration <= 1.10x the
-    ``direct, our inputs`` call (wrapper overhead, diagnostics included).
-(3) the fastest of our configurations (any backend, variant, preset; ``prep + reg``) whose errors
-    are GICP-class (both <= the worse of small_gicp GICP's and VGICP's on that workload + 1 mm /
-    0.01 deg) is within 1.2x of small_gicp VGICP's ``prep + reg``.
+Targets (measured in this run, one row per workload, PASS / MISS with the figure; "ours trim + Huber" is
+our native point_to_plane with ``trim_ratio=0.9, kernel="huber"`` on the compiled core; "equal or
+better accuracy" = both errors <= the peer's + 1 mm / 0.01 deg). The issue's targets are counted
+on the workloads it names (``TARGET_SCOPE``), the other rows are printed for the record:
+(4) end to end from the raw clouds, preparation included (``prep + reg``): ours trim + Huber
+    <= 0.8x Open3D's plain ``registration_icp`` point-to-plane and <= 0.8x small_gicp PLANE_ICP,
+    at equal or better accuracy; lidar-0.25.
+(1) registration alone (``reg``): ours trim + Huber <= 0.6x Open3D's plain point-to-plane, at equal
+    or better accuracy; lidar-0.25 and sim-0.25. (An earlier issue's target was 1.0x.)
+(3) the fastest of our configurations (any backend, variant, preset, on the core; ``prep + reg``)
+    whose errors are GICP-class (both <= the worse of small_gicp GICP's and VGICP's on that
+    workload + 1 mm / 0.01 deg) within 1.0x small_gicp VGICP's ``prep + reg``; lidar-0.25 and
+    sim-0.25. (Earlier: 1.2x.) The numpy twins are not candidates.
+(2) (an earlier issue's, kept) ``reg`` of each Open3D / Open3D tensor / small_gicp backend
+    configuration <= 1.10x the ``direct, our inputs`` call (wrapper overhead, diagnostics included).
 """
 
 from __future__ import annotations
@@ -122,8 +138,11 @@ from pathlib import Path
 import numpy as np
 from _bench_common import (
     Output,
+    core_rows,
+    core_status,
     environment,
     fmt_ms,
+    implementation,
     interleaved,
     med,
     package_versions,
@@ -138,9 +157,16 @@ PAIR_DIR = REPO / "registration/resources/data/lidar-pair"
 VARIANTS = ("point_to_point", "point_to_plane", "gicp")
 PEER_GATE = {"point_to_point": 0.5, "point_to_plane": 1.0, "gicp": 1.0}
 PERTURB = np.array([0.05, -0.03, 0.02, *np.radians([0.5, -0.3, 1.0])])
-ACC_TOL_T, ACC_TOL_R = 0.001, 0.01  # m, deg: "equal accuracy" allowance in targets (1) and (3)
-TARGET_1, TARGET_2, TARGET_3 = 1.0, 1.10, 1.2
+ACC_TOL_T, ACC_TOL_R = 0.001, 0.01  # m, deg: "equal accuracy" allowance in targets (1), (3) and (4)
+# the issue's: (1) reg alone <= 0.6x Open3D, (3) GICP-class <= 1.0x VGICP, (4) end to end <= 0.8x Open3D and
+# small_gicp PLANE_ICP; (2), the wrapper overhead, is an earlier issue's (its (1) and (3) were 1.0x and 1.2x)
+TARGET_1, TARGET_2, TARGET_3, TARGET_4 = 0.6, 1.10, 1.0, 0.8
+#: the workloads each target's overall verdict counts (the issue's "at 0.25 m", "LiDAR pair, 0.25 m")
+TARGET_SCOPE = {"(1)": ("lidar-0.25", "sim-0.25"), "(2)": None, "(3)": ("lidar-0.25", "sim-0.25"),
+                "(4)": ("lidar-0.25",)}
 TRIM_HUBER = "ours/native/point_to_plane+trim+huber"
+NOT_BUILT = "not built"
+NUMPY_QUICK = (TRIM_HUBER, "ours/native/gicp")  # the numpy twins a --quick run measures
 
 
 # ============================================================================= data
@@ -278,8 +304,8 @@ def _timed_icp_class():
 
             return self._tick("prep", build)
 
-        def result(self, pair, outcome):
-            return self._tick("diag", super().result, pair, outcome)
+        def result(self, pair, outcome, *rest):
+            return self._tick("diag", super().result, pair, outcome, *rest)
 
     return TimedICP
 
@@ -302,19 +328,32 @@ class _TimedBackend:
             self.clock["loop"] += time.perf_counter() - t0
 
 
-def ours_method(key: str, label: str, cfg, wl: Workload, TimedICP) -> Method:
+def ours_method(key: str, label: str, cfg, wl: Workload, TimedICP, impl: str = "core",
+                has_core: bool = True) -> Method:
+    """Our ``cfg`` on ``wl`` with the loop's implementation ``impl`` (``"core"`` or ``"numpy"``, set around the
+    timed call); a native ``"core"`` method is marked ``not built`` (and never run) when the core is missing."""
     icp = TimedICP(cfg)
 
     def run() -> Sample:
         for k in icp.clock:
             icp.clock[k] = 0.0
-        dt, res = timed(icp.register, wl.src_cloud, wl.tgt_cloud, init=wl.init)
+        with implementation(impl):  # outside the timer
+            dt, res = timed(icp.register, wl.src_cloud, wl.tgt_cloud, init=wl.init)
         prep = icp.clock["prep"]
         return Sample(prep, dt - prep, res.T_target_source, res.iterations if res.iterations >= 0 else None,
                       res.n_source, res.n_target, icp.clock["loop"], icp.clock["diag"], res.stop_reason)
 
-    group = "ours " + cfg.backend
-    return Method(key, group, label, run)
+    if impl == "numpy":
+        return Method(numpy_key(key), "ours native (numpy)", label, run)
+    m = Method(key, "ours " + cfg.backend + (" (core)" if cfg.backend == "native" else ""), label, run)
+    if cfg.backend == "native" and not has_core:
+        m.failed = NOT_BUILT
+    return m
+
+
+def numpy_key(key: str) -> str:
+    """The key of the numpy-loop twin of our native configuration ``key`` (``ours/native/...``)."""
+    return "numpy/" + key.removeprefix("ours/")
 
 
 def our_configs(wl: Workload, threads: int, vgicp_voxel: float, tensor_min_voxel: float):
@@ -695,9 +734,15 @@ def kiss_method(wl: Workload, args) -> Method:
 def build_methods(wl: Workload, args, TimedICP) -> list[Method]:
     ms = []
     for key, label, cfg in our_configs(wl, args.threads, args.vgicp_voxel, args.tensor_min_voxel):
-        ms.append(ours_method(key, label, cfg, wl, TimedICP))
+        ms.append(ours_method(key, label, cfg, wl, TimedICP, "core", args.has_core))
+        if cfg.backend == "native" and not args.no_numpy and (args.numpy_keys is None or key in args.numpy_keys):
+            ms.append(ours_method(key, label, cfg, wl, TimedICP, "numpy"))
         if cfg.backend != "native":
-            ref = reference_method(cfg, wl, args.threads)
+            try:
+                ref = reference_method(cfg, wl, args.threads)
+            except Exception as exc:  # noqa: BLE001 -- our preparation of its inputs failed: a row, keep measuring
+                ref = Method(f"ref/{cfg.backend}/{cfg.variant}", REF_GROUP, f"{cfg.variant} ({cfg.backend} calls)",
+                             lambda: None, failed=f"{type(exc).__name__}: {' '.join(str(exc).split())[:120]}")
             if ref is not None:
                 ms.append(ref)
     ms += open3d_methods(wl, args)
@@ -714,6 +759,8 @@ def measure(wls: list[Workload], args, out: Output) -> dict[str, list[Method]]:
     for wl in wls:
         ms = build_methods(wl, args, TimedICP)
         for m in ms:  # warm-up (untimed); a method that fails is reported and skipped
+            if m.failed is not None:  # not built
+                continue
             try:
                 m.first = m.run()
             except Exception as exc:  # noqa: BLE001 -- report any library failure as a row, keep measuring
@@ -755,7 +802,8 @@ def _ok(by: dict[str, Method], k: str) -> bool:
 def _method_row(m: Method, err: tuple[float, float]) -> list[str]:
     """One row of a workload table: medians of the timers, and the warm-up run's iterations, errors and points."""
     if m.failed is not None:
-        return [m.group, m.label, "-", "-", "-", "-", "-", "-", "-", "-", "-", "failed: " + m.failed]
+        return [m.group, m.label, "-", "-", "-", "-", "-", "-", "-", "-", "-",
+                m.failed if m.failed == NOT_BUILT else "failed: " + m.failed]
     f = m.first
     pts = f"{f.n_src if f.n_src is not None else '-'} / {f.n_tgt if f.n_tgt is not None else '-'}"
     et, er = err
@@ -777,21 +825,81 @@ def _workload_table(out: Output, wl: Workload, ms: list[Method], err: dict[str, 
                       "errors and iterations of the warm-up run.")
 
 
+def _versus(a: Method, b: Method, ea: tuple[float, float], eb: tuple[float, float], target: float,
+            attr: str) -> tuple[float, float, str]:
+    """``a`` against ``b`` on ``attr`` (``"reg"`` or ``"total"`` = prep + reg): (ratio of medians, best-run ratio,
+    verdict "PASS|MISS (ratio[, time][ + accuracy])"); equal or better accuracy is both errors <= ``b``'s +
+    ``ACC_TOL_T`` / ``ACC_TOL_R``."""
+    ratio = (a.total() / b.total()) if attr == "total" else a.med(attr) / b.med(attr)
+    rmin = a.best(attr) / b.best(attr)
+    acc = bool(ea[0] <= eb[0] + ACC_TOL_T and ea[1] <= eb[1] + ACC_TOL_R)
+    why = (["time"] if ratio > target else []) + ([] if acc else ["accuracy"])
+    v = "PASS" if not why else "MISS"
+    return ratio, rmin, f"{v} ({ratio:.2f}x{', ' + ' + '.join(why) if why else ''})"
+
+
+def _not_built_row(tag: str, by: dict[str, Method], width: int) -> list[list[str]] | None:
+    """A "not built" row for a target on our native (core) trim + Huber run when the core is missing."""
+    if TRIM_HUBER in by and by[TRIM_HUBER].failed == NOT_BUILT:
+        return [[tag, "trim+huber (core)"] + ["-"] * (width - 3) + ["MISS (not built)"]]
+    return None
+
+
 def _target1_rows(tag: str, by: dict[str, Method], err: dict[str, tuple[float, float]]) -> list[list[str]]:
-    """Target (1) on one workload: our native trim + Huber point_to_plane against Open3D's legacy point-to-plane."""
+    """Target (1) on one workload: our native trim + Huber point_to_plane against Open3D's legacy point-to-plane,
+    registration alone."""
+    nb = _not_built_row(tag, by, 9)
+    if nb is not None:
+        return nb
     if not (_ok(by, TRIM_HUBER) and _ok(by, "o3d/point_to_plane")):
         return []
     a, b = by[TRIM_HUBER], by["o3d/point_to_plane"]
-    ratio = a.med("reg") / b.med("reg")
-    rmin = a.best("reg") / b.best("reg")
     (ta, ra), (tb, rb) = err[TRIM_HUBER], err["o3d/point_to_plane"]
-    acc = bool(ta <= tb + ACC_TOL_T and ra <= rb + ACC_TOL_R)
-    v = "PASS" if ratio <= TARGET_1 and acc else "MISS"
-    why = [] if v == "PASS" else (["time"] if ratio > TARGET_1 else []) + ([] if acc else ["accuracy"])
+    ratio, rmin, v = _versus(a, b, err[TRIM_HUBER], err["o3d/point_to_plane"], TARGET_1, "reg")
     return [[tag, "trim+huber vs Open3D p2plane", f"{fmt_ms(a.med('reg'))} / {fmt_ms(b.med('reg'))}",
              f"{ratio:.2f}x", f"{rmin:.2f}x", f"{_fe(ta)} / {_fe(tb)}", f"{_fe(ra)} / {_fe(rb)}",
-             f"{fmt_ms(a.total())} / {fmt_ms(b.total())}",
-             f"{v} ({ratio:.2f}x{', ' + ' + '.join(why) if why else ''})"]]
+             f"{fmt_ms(a.total())} / {fmt_ms(b.total())}", v]]
+
+
+def _target4_rows(tag: str, by: dict[str, Method], err: dict[str, tuple[float, float]]) -> list[list[str]]:
+    """Target (4) on one workload: end to end from the raw clouds (prep + reg), our native trim + Huber
+    point_to_plane against Open3D's legacy point-to-plane and small_gicp PLANE_ICP."""
+    nb = _not_built_row(tag, by, 9)
+    if nb is not None:
+        return nb
+    rows = []
+    for peer, name in (("o3d/point_to_plane", "Open3D p2plane"), ("sg/PLANE_ICP", "small_gicp PLANE_ICP")):
+        if not (_ok(by, TRIM_HUBER) and _ok(by, peer)):
+            continue
+        a, b = by[TRIM_HUBER], by[peer]
+        (ta, ra), (tb, rb) = err[TRIM_HUBER], err[peer]
+        ratio, rmin, v = _versus(a, b, err[TRIM_HUBER], err[peer], TARGET_4, "total")
+        rows.append([tag, f"trim+huber vs {name}", f"{fmt_ms(a.med('prep'))} + {fmt_ms(a.med('reg'))}",
+                     f"{fmt_ms(b.med('prep'))} + {fmt_ms(b.med('reg'))}", f"{ratio:.2f}x", f"{rmin:.2f}x",
+                     f"{_fe(ta)} / {_fe(tb)}", f"{_fe(ra)} / {_fe(rb)}", v])
+    return rows
+
+
+def _core_numpy_rows(tag: str, ms: list[Method], by: dict[str, Method]) -> list[list[str]]:
+    """Our native configurations, compiled core against the numpy loop (same configuration, same inputs)."""
+    from registration.evaluation import pose_error
+
+    rows = []
+    for m in ms:
+        k = numpy_key(m.key)
+        if not m.key.startswith("ours/native/") or k not in by:
+            continue
+        n = by[k]
+        if m.failed is not None or not _ok(by, k):
+            rows.append([tag, m.label, m.failed or "-", "-", fmt_ms(n.med("prep")), fmt_ms(n.med("reg")),
+                         "-", "-", "-", "-"])
+            continue
+        dt_, dr_ = pose_error(m.first.T, n.first.T)
+        rows.append([tag, m.label, fmt_ms(m.med("prep")), fmt_ms(m.med("reg")), fmt_ms(n.med("prep")),
+                     fmt_ms(n.med("reg")), f"{m.med('prep') / n.med('prep'):.2f}",
+                     f"{m.med('reg') / n.med('reg'):.2f}", f"{m.total() / n.total():.2f}",
+                     f"{m.first.iters} / {n.first.iters}, {dt_:.1e} m / {dr_:.1e} deg"])
+    return rows
 
 
 def _target2_rows(tag: str, by: dict[str, Method]) -> list[list[str]]:
@@ -847,8 +955,8 @@ def _target3_rows(tag: str, ms: list[Method], by: dict[str, Method],
 
 def _target1_table(out: Output, rows: list[list[str]]) -> None:
     """The table of target (1), one row per workload."""
-    out.table(f"Target (1): our native point_to_plane (trim 0.9 + Huber) reg <= {TARGET_1:.1f}x Open3D legacy "
-              "point-to-plane reg, at equal or better accuracy",
+    out.table(f"Target (1): registration alone: our native point_to_plane (trim 0.9 + Huber, core) reg <= "
+              f"{TARGET_1:.1f}x Open3D legacy point-to-plane reg, at equal or better accuracy",
               ["workload", "pair", "reg ms ours / O3D", "ratio", "best-run ratio", "err t [m] ours / O3D",
                "err r [deg] ours / O3D", "prep+reg ms ours / O3D", "verdict"], rows,
               caption=f"equal accuracy: both errors <= Open3D's + {ACC_TOL_T * 1e3:g} mm / {ACC_TOL_R:g} deg. "
@@ -876,30 +984,64 @@ def _target3_table(out: Output, rows: list[list[str]]) -> None:
                       "(VGICP's voxel map is in its prep).")
 
 
-def _target_verdicts(out: Output, t1_rows: list, t2_rows: list, t3_rows: list) -> None:
-    """One note per target: how many rows pass, and the overall verdict (target (3): the "any backend" rows)."""
-    for title, rows in (("(1)", t1_rows), ("(2)", t2_rows), ("(3)", [r for r in t3_rows if r[1] == "any backend"])):
-        n_pass = sum(r[-1].startswith("PASS") for r in rows)
-        overall = "PASS" if rows and n_pass == len(rows) else "MISS"
-        out.note(f"target {title}: {n_pass}/{len(rows)} rows PASS -> {overall}")
+def _target4_table(out: Output, rows: list[list[str]]) -> None:
+    """The table of target (4), two rows (Open3D, small_gicp) per workload."""
+    out.table(f"Target (4): end to end from the raw clouds: our native point_to_plane (trim 0.9 + Huber, core) "
+              f"prep + reg <= {TARGET_4:.1f}x Open3D legacy point-to-plane and small_gicp PLANE_ICP",
+              ["workload", "pair", "ours prep + reg ms", "peer prep + reg ms", "ratio", "best-run ratio",
+               "err t [m] ours / peer", "err r [deg] ours / peer", "verdict"], rows,
+              caption=f"prep: from the loaded clouds (invalid-point drop, voxels, normals, trees) for everyone. Equal "
+                      f"accuracy: both errors <= the peer's + {ACC_TOL_T * 1e3:g} mm / {ACC_TOL_R:g} deg.")
+
+
+def _core_numpy_table(out: Output, rows: list[list[str]]) -> None:
+    """Our native configurations: compiled core against the numpy loop."""
+    out.table("Compiled core vs numpy loop: our native configurations (REGISTRATION_PURE_PYTHON=1 around numpy runs)",
+              ["workload", "configuration", "core prep ms", "core reg ms", "numpy prep ms", "numpy reg ms",
+               "prep core / numpy", "reg core / numpy", "total core / numpy", "iters core / numpy, pose diff"], rows,
+              caption="ratios of medians (below 1: the core is faster). The numpy loop is the reference: the pose "
+                      "difference should be at rounding level (multi-threaded reductions aside).")
+
+
+def _target_verdicts(out: Output, tables: dict[str, list]) -> None:
+    """One note per target: how many rows of the issue's workloads pass, and the overall verdict (target (3): the
+    "any backend" rows)."""
+    for title, rows in tables.items():
+        scope = TARGET_SCOPE[title]
+        if title == "(3)":
+            rows = [r for r in rows if r[1] == "any backend"]
+        in_scope = [r for r in rows if scope is None or r[0].split()[0] in scope]
+        n_pass = sum(r[-1].startswith("PASS") for r in in_scope)
+        overall = "PASS" if in_scope and n_pass == len(in_scope) else "MISS"
+        where = "all workloads" if scope is None else ", ".join(scope)
+        others = len(rows) - len(in_scope)
+        out.note(f"target {title}: {n_pass}/{len(in_scope)} rows PASS on {where} -> {overall}"
+                 + (f" (and {sum(r[-1].startswith('PASS') for r in rows) - n_pass}/{others} elsewhere, for the record)"
+                    if others else ""))
 
 
 def report(out: Output, wls: list[Workload], methods: dict[str, list[Method]]) -> None:
-    """Print one table per workload, then the three target tables and their overall verdicts."""
-    t1_rows, t2_rows, t3_rows = [], [], []
+    """Print one table per workload, core vs numpy, then the four target tables and their overall verdicts."""
+    t = {"(1)": [], "(2)": [], "(3)": [], "(4)": []}
+    cn_rows = []
     for wl in wls:
         ms = methods[f"{wl.name}|{wl.init_name}"]
         by = {m.key: m for m in ms}
         err = {m.key: _errors(m, wl) for m in ms}
         _workload_table(out, wl, ms, err)
         tag = f"{wl.name} {wl.init_name}"
-        t1_rows += _target1_rows(tag, by, err)
-        t2_rows += _target2_rows(tag, by)
-        t3_rows += _target3_rows(tag, ms, by, err)
-    _target1_table(out, t1_rows)
-    _target2_table(out, t2_rows)
-    _target3_table(out, t3_rows)
-    _target_verdicts(out, t1_rows, t2_rows, t3_rows)
+        cn_rows += _core_numpy_rows(tag, ms, by)
+        t["(1)"] += _target1_rows(tag, by, err)
+        t["(2)"] += _target2_rows(tag, by)
+        t["(3)"] += _target3_rows(tag, ms, by, err)
+        t["(4)"] += _target4_rows(tag, by, err)
+    if cn_rows:
+        _core_numpy_table(out, cn_rows)
+    _target4_table(out, t["(4)"])
+    _target1_table(out, t["(1)"])
+    _target3_table(out, t["(3)"])
+    _target2_table(out, t["(2)"])
+    _target_verdicts(out, t)
 
 
 # ============================================================================= main
@@ -912,7 +1054,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=2, help="threads for every library and BLAS (default 2)")
     ap.add_argument("--repeats", type=int, default=7, help="timed, interleaved repeats (default 7; use >= 7)")
     ap.add_argument("--quick", action="store_true",
-                    help="< 60 s smoke run: lidar-0.25 and sim only, 2 repeats, 0.2 s pauses")
+                    help="1-2 min smoke run: lidar-0.25 and sim only, 2 repeats, 0.2 s pauses, 2 numpy twins")
     ap.add_argument("--workloads", default=",".join(ALL_WORKLOADS),
                     help=f"comma-separated subset of {', '.join(ALL_WORKLOADS)}")
     ap.add_argument("--init", choices=("identity", "perturbed", "both"), default="identity",
@@ -927,6 +1069,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--settle", type=float, default=0.25,
                     help="pause (s) before every timed run, longer than Open3D's OpenMP spin-wait (default 0.25)")
     ap.add_argument("--no-kiss", action="store_true", help="skip KISS-ICP")
+    ap.add_argument("--no-numpy", action="store_true", help="skip the numpy-loop twins of our native configurations")
+    ap.add_argument("--all-numpy", action="store_true",
+                    help="with --quick: numpy twins of every native configuration (default there: trim+huber, gicp)")
     ap.add_argument("--plain", action="store_true", help="plain-text tables even when rich is installed")
     args = ap.parse_args(argv)
     pin_thread_env(args.threads)  # re-executes once with the BLAS thread variables set
@@ -934,8 +1079,10 @@ def main(argv: list[str] | None = None) -> int:
     bad = [w for w in names if w not in ALL_WORKLOADS]
     if bad:
         ap.error(f"unknown workload(s) {bad}; choose from {', '.join(ALL_WORKLOADS)}")
+    args.numpy_keys = None  # all native configurations
     if args.quick:
         names = [w for w in names if w not in ("lidar-full", "lidar-0.5")]
+        args.numpy_keys = None if args.all_numpy else NUMPY_QUICK
         args.repeats = min(args.repeats, 2)
         args.settle = min(args.settle, 0.2)
     args.workloads = names
@@ -946,8 +1093,10 @@ def main(argv: list[str] | None = None) -> int:
     o3d.utility.set_max_threads(args.threads)
     out = Output(plain=args.plain)
     t_start = time.perf_counter()
+    args.has_core, core_text = core_status()
     wls, data_rows = build_workloads(args)
-    env = [("cores", usable_cores())] + environment() + package_versions(("open3d", "small_gicp", "kiss-icp"))
+    env = [("cores", usable_cores())] + environment() + core_rows(args.has_core, core_text)
+    env += package_versions(("open3d", "small_gicp", "kiss-icp"))
     env += [
         ("threads", f"{args.threads} for all (open3d.utility.get_max_threads() = {o3d.utility.get_max_threads()}, "
                     f"OPENBLAS_NUM_THREADS = {os.environ.get('OPENBLAS_NUM_THREADS')})"),
@@ -959,6 +1108,9 @@ def main(argv: list[str] | None = None) -> int:
         *data_rows,
     ]
     out.header("bench_3d: registration 3D speed benchmark", env)
+    if not args.has_core:
+        out.note(f"NOTE: the compiled core is not available ({core_text}): our native (core) rows are printed as "
+                 f"'{NOT_BUILT}' and the targets on them as MISS; build it (README, 'Compiled core') to measure them.")
     methods = measure(wls, args, out)
     report(out, wls, methods)
     out.note(f"total wall time {time.perf_counter() - t_start:.1f} s")

@@ -7,6 +7,13 @@ Two indexes, chosen by dimension (the measurements: docs/measurements.md, "Assoc
   Falls back to cKDTree when small_gicp is missing.
 * 2D: scipy's ``cKDTree`` (small_gicp and Open3D are 3D only; lifting to z = 0 costs more than
   it saves on a few hundred points).
+
+With the compiled core (``registration.compiled.core()`` not None) both dimensions use its
+``_core.KdTree`` instead (src/core/kdtree.hpp): the same exact nearest neighbours, per call as fast
+as small_gicp in 3D (0.7x its time with the compiled loop's warm start) and 6-15x faster than
+cKDTree on 180- and 1081-beam scans; the compiled loop searches the same tree
+(``KDTreeMatcher.core``). Exact ties go to the smallest target index there; small_gicp and cKDTree
+leave them undefined.
 """
 
 from __future__ import annotations
@@ -15,6 +22,8 @@ import os
 
 import numpy as np
 from scipy.spatial import cKDTree
+
+from .. import compiled
 
 # Below this many query points a thread pool costs more than it saves (docs/measurements.md).
 _PARALLEL_FROM = 20000
@@ -34,14 +43,27 @@ class KDTreeMatcher:
     target_points : (M, d) array
         Target points in the target frame. The tree is built here, once.
     threads : int or None
-        Threads for batch queries (None: 1 below 20k query points, else all cores).
+        Threads for batch queries (None: 1 below 20k query points, else all cores; with the
+        compiled core, 1 below 2000 query points, else all cores).
+
+    Attributes
+    ----------
+    core : _core.KdTree or None
+        The compiled tree (2D and 3D) when ``compiled.core()`` is available, else None (then
+        ``sg_tree`` / ``tree`` hold the small_gicp / cKDTree index). The compiled loop searches it.
     """
 
     def __init__(self, target_points: np.ndarray, threads: int | None = None) -> None:
         self.n_target = int(target_points.shape[0])
         self.threads = threads
         self.dim = int(target_points.shape[1])
-        if self.dim == 3 and _sg is not None:
+        self.core = None
+        mod = compiled.core()
+        # (a developer's build of some parts only, CORE_PARTS, may lack the association part)
+        if mod is not None and hasattr(mod, "KdTree") and self.dim in (2, 3):
+            self.core = mod.KdTree(np.ascontiguousarray(target_points, dtype=np.float64), int(threads or 0))
+            self.sg_tree, self.tree = None, None
+        elif self.dim == 3 and _sg is not None:
             # a parallel build pays from a few thousand points
             nb = threads or ((os.cpu_count() or 1) if self.n_target >= _PARALLEL_BUILD_FROM else 1)
             self.sg_tree = _sg.KdTree(np.asarray(target_points, dtype=np.float64), int(nb))
@@ -55,11 +77,13 @@ class KDTreeMatcher:
         """A matcher on an existing 3D ``small_gicp.KdTree`` of ``n_target`` points (no rebuild)."""
         self = cls.__new__(cls)
         self.n_target, self.threads, self.dim = int(n_target), threads, 3
-        self.sg_tree, self.tree = tree, None
+        self.sg_tree, self.tree, self.core = tree, None, None
         return self
 
     def neighbour_spacing(self, query: np.ndarray) -> np.ndarray:
         """(N,) distance of each query point (a point *of the target*) to its nearest other target point."""
+        if self.core is not None:
+            return self.core.neighbour_spacing(np.ascontiguousarray(query, dtype=np.float64))
         n = query.shape[0]
         threads = self.threads or (-1 if n >= _PARALLEL_FROM else 1)
         if self.sg_tree is not None:
@@ -85,6 +109,8 @@ class KDTreeMatcher:
         idx : (N,) int array
             Target index of the match, ``-1`` where there is none.
         """
+        if self.core is not None:  # same contract: dist <= max_distance kept, else inf / -1
+            return self.core.match(np.ascontiguousarray(query, dtype=np.float64), max_distance)
         n = query.shape[0]
         threads = self.threads or (-1 if n >= _PARALLEL_FROM else 1)
         if self.sg_tree is not None:

@@ -4,12 +4,18 @@ Rusinkiewicz & Levoy, *Efficient variants of the ICP algorithm*, 3DIM 2001, "pro
 Each transformed source point is projected into the target scan's beam geometry: its bearing in
 the target sensor frame gives a beam number, and the nearest target point among the beams within
 ``window`` either side is taken. O(N * (2 window + 1)) per iteration, with no tree.
+
+The matchers build their geometry (beam table, range image) here; with the compiled core
+(``registration.compiled``) their ``core`` attribute is its matcher over the same arrays
+(``_core.BeamMatcher`` / ``_core.RangeImageMatcher``), which ``match`` calls and the compiled
+loop takes; on the numpy path ``core`` is None and ``match`` is the numpy code below.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from .. import compiled
 from ..types import Cloud, RegistrationError
 
 
@@ -47,6 +53,12 @@ def nearest_candidate(points: np.ndarray, query: np.ndarray, cand: np.ndarray, m
     return dist, idx
 
 
+def _core_match(core, query: np.ndarray, max_distance: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """``core.match`` on a C-contiguous float64 copy of ``query`` (the numpy code promotes the same way)."""
+    q = np.ascontiguousarray(query, dtype=float)
+    return core.match(q, None if max_distance is None else float(max_distance))
+
+
 class ProjectiveMatcher:
     """Match by beam projection into an ordered 2D target scan.
 
@@ -60,6 +72,13 @@ class ProjectiveMatcher:
     sensor_origin : (2,) array
         Where the target sensor sits in the coordinates of ``target.points`` (the origin, unless
         the points were shifted, e.g. centred, before matching).
+
+    Attributes
+    ----------
+    core : _core.BeamMatcher or None
+        The compiled matcher over this object's arrays (``points``, ``table``, ``offsets``, ...),
+        which ``match`` calls and the compiled loop searches; None on the numpy path
+        (``registration.compiled.core()`` None when the matcher was built).
     """
 
     def __init__(self, target: Cloud, window: int = 4, sensor_origin=(0.0, 0.0)) -> None:
@@ -90,9 +109,17 @@ class ProjectiveMatcher:
         table[target.beam_index] = np.arange(len(target))
         self.table = table
         self.offsets = np.arange(-self.window, self.window + 1)
+        core = compiled.core()
+        #: the compiled matcher over these arrays (``_core.BeamMatcher``), None on the numpy path
+        self.core = None
+        if core is not None and hasattr(core, "BeamMatcher") and self.window >= 0:
+            self.core = core.BeamMatcher(np.ascontiguousarray(self.points, dtype=float), self.origin,
+                                         self.angle_min, self.sign, self.inc, self.table, self.offsets)
 
     def match(self, query: np.ndarray, max_distance: float | None) -> tuple[np.ndarray, np.ndarray]:
         """Projective match of each query point; same return convention as ``KDTreeMatcher.match``."""
+        if self.core is not None:
+            return _core_match(self.core, query, max_distance)
         rel = query - self.origin
         bearing = np.mod(self.sign * (np.arctan2(rel[:, 1], rel[:, 0]) - self.angle_min), 2.0 * np.pi)
         beam = np.rint(bearing / self.inc).astype(np.int64)
@@ -120,6 +147,13 @@ class SphericalProjectiveMatcher:
         Pixels searched either side in azimuth and in elevation.
     sensor_origin : (3,) array
         Where the target sensor sits in the coordinates of ``target.points``.
+
+    Attributes
+    ----------
+    core : _core.RangeImageMatcher or None
+        The compiled matcher over this object's range image (``points``, ``table``, ``el_min``,
+        ``el_scale``, ``dr``, ``dc``), which ``match`` calls and the compiled loop searches; None on
+        the numpy path.
     """
 
     def __init__(self, target: Cloud, rows: int = 64, cols: int = 1024, window: int = 2, row_window: int = 1,
@@ -146,6 +180,12 @@ class SphericalProjectiveMatcher:
         self.table = table.reshape(self.rows, self.cols)
         dr, dc = np.meshgrid(np.arange(-row_window, row_window + 1), np.arange(-window, window + 1), indexing="ij")
         self.dr, self.dc = dr.ravel(), dc.ravel()
+        core = compiled.core()
+        #: the compiled matcher over these arrays (``_core.RangeImageMatcher``), None on the numpy path
+        self.core = None
+        if core is not None and hasattr(core, "RangeImageMatcher") and self.dr.size > 0:
+            self.core = core.RangeImageMatcher(np.ascontiguousarray(self.points, dtype=float), self.origin,
+                                               self.table, self.el_min, self.el_scale, self.dr, self.dc)
 
     def _pixels(self, rel: np.ndarray, rng: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         el = np.arcsin(np.clip(rel[:, 2] / np.maximum(rng, 1e-12), -1.0, 1.0))
@@ -156,6 +196,8 @@ class SphericalProjectiveMatcher:
 
     def match(self, query: np.ndarray, max_distance: float | None) -> tuple[np.ndarray, np.ndarray]:
         """Projective match of each query point; same return convention as ``KDTreeMatcher.match``."""
+        if self.core is not None:
+            return _core_match(self.core, query, max_distance)
         rel = query - self.origin
         r, c = self._pixels(rel, np.linalg.norm(rel, axis=1))
         rr = r[:, None] + self.dr[None, :]

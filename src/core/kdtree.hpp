@@ -2,10 +2,15 @@
 // logarithmic expected time", ACM TOMS 1977) over 2D or 3D target points: the kd-tree matcher of the
 // loop (nearest neighbour within a gate) and the k-nearest search of the preparation (normals).
 //
-// Search: depth first, closer child first, with the incremental distance from the query to the
-// cell of Arya & Mount ("Algorithms for fast vector quantization", DCC 1993): every node keeps the
-// extent of its two children along its split axis, so the bound of the far child replaces one axis
-// term of the running squared distance instead of being recomputed.
+// Build: median split along the widest extent (balanced, depth ~log2(n / 8)), nodes in preorder.
+// Search (match): bottom up from a leaf, the warm start's (the previous match's leaf, its distance
+// as the first bound) or else the query's own: scan it, then climb while the query ball may leave
+// the node's cell, searching each sibling subtree top down, and stop as soon as the ball lies
+// inside the cell (Friedman, Bentley & Finkel's ball-within-bounds test, started from a leaf as in
+// Bentley's bottom-up search, "K-d trees for semidynamic point sets", SoCG 1990). The top-
+// down parts use the incremental cell distance of Arya & Mount ("Algorithms for fast vector
+// quantization", DCC 1993): every node keeps the extent of its two children along its split axis,
+// so the bound of the far child replaces one axis term of the running squared distance.
 //
 // Results are defined independently of the tree shape, the warm start and the thread count:
 // the nearest point is the one with the smallest (d2, target index), d2 = sum over axes, in axis
@@ -20,6 +25,7 @@
 #include <cstdint>
 #include <limits>
 #include <memory>
+#include <mutex>
 #include <numeric>
 #include <stdexcept>
 #include <vector>
@@ -34,16 +40,21 @@ namespace regcore {
 
 namespace kdtree_detail {
 
-// Default OpenMP threads for a batch of n queries (threads <= 0 in match / knn). Measured on this
-// machine (2 cores; tests/test_core_association.py has no timing, see the helper's report): one
-// nearest-neighbour query costs ~0.3-1 us, a parallel region ~5-20 us, so two threads pay from a
-// few thousand queries.
-constexpr std::size_t kParallelFrom = 4000;
+// Default OpenMP threads for a batch of n queries (threads <= 0 in match / knn). Measured on the
+// 2-core development machine (lidar pair at 0.25 m, warm start, back-to-back calls): 2 threads
+// take 0.55x the 1-thread time from 600 queries on and 0.4-0.5x from 3000; below 2 chunks there is
+// no parallel region at all. The threshold is set higher than that break-even because a parallel
+// region whose worker thread is asleep or descheduled (a loaded machine, work between iterations)
+// can cost far more than the ~100 us that 1000-2000 queries take on one thread.
+constexpr std::size_t kParallelFrom = 2000;
 // Query points per dynamic chunk: large enough to amortise the scheduler, small enough to balance
 // far-off queries (which search longer) between threads.
 constexpr int kChunk = 256;
-// Build subtrees as OpenMP tasks above this many points (below, a task costs more than it saves).
-constexpr std::size_t kParallelBuildFrom = 50000;
+// Build subtrees as OpenMP tasks from this many points on. Measured on the shared 2-core machine:
+// at 6k, 30k and 64k points (the LiDAR target) two build threads were slower than one (the first
+// splits are serial O(n) scans and the second thread was often descheduled), so only clouds well
+// beyond our voxelised levels get a parallel build; the break-even on an idle machine is unmeasured.
+constexpr std::size_t kParallelBuildFrom = 200000;
 
 inline int default_threads(std::size_t n) {
 #ifdef _OPENMP
@@ -81,32 +92,49 @@ class KdTree : public Matcher {
   static_assert(D == 2 || D == 3, "KdTree is for 2D and 3D points");
 
  public:
-  // Points per leaf: measured (2D and 3D, 1-NN, 5k-100k points) between 4 and 32; 8 is fastest
-  // or within noise of it.
-  static constexpr std::uint32_t kLeafSize = 8;
+  // Points per leaf: 4, 8, 12, 16, 24 and 32 measured (3D 1-NN, LiDAR pair at 0.25 m, cold and
+  // warm): 8 is fastest or within noise of the fastest.
+#ifndef REGCORE_KD_LEAF
+#define REGCORE_KD_LEAF 8
+#endif
+  static constexpr std::uint32_t kLeafSize = REGCORE_KD_LEAF;
 
-  // points: n x D row-major (copied; the tree keeps its own, reordered, copy). threads: for the
-  // build (<= 0: parallel above kParallelBuildFrom points).
+  // points: n x D row-major (copied; the tree keeps its own, reordered, copy). threads: the most
+  // build threads (<= 0: all); the build is serial below kParallelBuildFrom points.
   KdTree(const double* points, std::size_t n, int threads = 0) : n_(n) {
     if (n > static_cast<std::size_t>(std::numeric_limits<std::uint32_t>::max() / 2))
       throw std::length_error("KdTree: too many points");
-    order_.resize(n);
-    std::iota(order_.begin(), order_.end(), std::uint32_t{0});
-    src_ = points;  // only during the build
+    // the build partitions (point, index) items in place: contiguous, no indirection
+    items_.resize(n);
+    for (std::size_t i = 0; i < n; ++i) {
+      for (int a = 0; a < D; ++a) items_[i].p[a] = points[i * D + a];
+      items_[i].index = static_cast<std::uint32_t>(i);
+    }
     nodes_.resize(count_nodes(n));
-    if (n > 0) {
-      int t = threads > 0 ? threads : (n >= kdtree_detail::kParallelBuildFrom ? 0 : 1);
+    cells_.resize(nodes_.size());
+    leaf_of_.resize(n);
+    Cell all;
+    for (int a = 0; a < D; ++a) {
+      all.lo[a] = -std::numeric_limits<double>::infinity();
+      all.hi[a] = std::numeric_limits<double>::infinity();
+    }
+    if (n == 0) {  // one empty leaf: every search finds nothing
+      nodes_[0] = Node{0.0, 0.0, 0, 0, -1};
+      cells_[0] = Cell{};
+    } else {
+      // threads only caps a parallel build: below kParallelBuildFrom points it is serial anyway
+      const int t = n >= kdtree_detail::kParallelBuildFrom ? (threads > 0 ? threads : 0) : 1;
 #ifdef _OPENMP
       if (t != 1) {
 #pragma omp parallel num_threads(t > 0 ? t : omp_get_max_threads())
 #pragma omp single nowait
-        build(0, 0, static_cast<std::uint32_t>(n), true);
+        build(0, 0, 0, static_cast<std::uint32_t>(n), all, true);
       } else {
-        build(0, 0, static_cast<std::uint32_t>(n), false);
+        build(0, 0, 0, static_cast<std::uint32_t>(n), all, false);
       }
 #else
       (void)t;
-      build(0, 0, static_cast<std::uint32_t>(n), false);
+      build(0, 0, 0, static_cast<std::uint32_t>(n), all, false);
 #endif
     }
     // the points in tree order: a leaf's points are contiguous in memory
@@ -114,13 +142,12 @@ class KdTree : public Matcher {
     index_.resize(n);
     inv_.resize(n);  // input index -> tree order, for point_by_index (the warm start)
     for (std::size_t i = 0; i < n; ++i) {
-      const std::uint32_t o = order_[i];
-      for (int a = 0; a < D; ++a) pts_[i * D + a] = points[static_cast<std::size_t>(o) * D + a];
+      const std::uint32_t o = items_[i].index;
+      for (int a = 0; a < D; ++a) pts_[i * D + a] = items_[i].p[a];
       index_[i] = static_cast<std::int64_t>(o);
       inv_[o] = static_cast<std::uint32_t>(i);
     }
-    src_ = nullptr;
-    std::vector<std::uint32_t>().swap(order_);
+    std::vector<Item>().swap(items_);
   }
 
   int dim() const override { return D; }
@@ -144,19 +171,24 @@ class KdTree : public Matcher {
       }
       return;
     }
+    if (prev != nullptr) std::call_once(safe_once_, [&] { init_safe(t); });
     kdtree_detail::parallel_for(n, t, [&](std::size_t i) {
       const double* q = query + i * D;
       double best = bound;
       std::int64_t bi = -1;
+      std::size_t leaf = 0;
+      bool done = false;
       if (prev != nullptr && prev[i] >= 0 && static_cast<std::size_t>(prev[i]) < n_) {
-        const double d2 = dist2(q, point_by_index(prev[i]));
+        const std::uint32_t pos = inv_[static_cast<std::size_t>(prev[i])];
+        const double d2 = dist2(q, &pts_[static_cast<std::size_t>(pos) * D]);
         if (d2 <= best) {
           best = d2;
           bi = prev[i];
+          leaf = leaf_of_[pos];
+          done = d2 < safe2_[pos];  // q is inside the hint's "safe ball": it is the nearest
         }
       }
-      double off[D] = {};
-      nearest(0, q, 0.0, off, best, bi);
+      if (!done) climb(bi >= 0 ? leaf : descend(q), q, best, bi);
       const double d = std::sqrt(best);
       if (bi >= 0 && d <= max_dist) {
         dist[i] = d;
@@ -200,6 +232,14 @@ class KdTree : public Matcher {
     std::uint32_t begin, end;  // leaf: point range; inner: end = right child
     std::int32_t axis;
   };
+  // Every target point outside a node's subtree has, on some axis a, x_a <= lo[a] or x_a >= hi[a]
+  // (the extents its ancestors' other children start at; +-inf: none). A query ball inside
+  // (lo, hi) thus holds no point from elsewhere: the bottom-up search stops there.
+  // (with the parent node: the climb reads both)
+  struct Cell {
+    double lo[D], hi[D];
+    std::uint32_t parent;  // the root: itself
+  };
 
   static double dist2(const double* q, const double* p) {
     // in axis order, as numpy sums the squared differences of a row
@@ -216,22 +256,26 @@ class KdTree : public Matcher {
     return 1 + count_nodes(l) + count_nodes(c - l);
   }
 
-  void build(std::size_t node, std::uint32_t begin, std::uint32_t end, bool tasks) {
+  void build(std::size_t node, std::size_t parent, std::uint32_t begin, std::uint32_t end, const Cell& cell,
+             bool tasks) {
     Node& nd = nodes_[node];
+    cells_[node] = cell;
+    cells_[node].parent = static_cast<std::uint32_t>(parent);
     const std::uint32_t c = end - begin;
     if (c <= kLeafSize) {
       nd.axis = -1;
       nd.begin = begin;
       nd.end = end;
       nd.lo = nd.hi = 0.0;
+      for (std::uint32_t i = begin; i < end; ++i) leaf_of_[i] = static_cast<std::uint32_t>(node);
       return;
     }
     // split along the widest extent of the points (a median split keeps the tree balanced)
     double mn[D], mx[D];
-    for (int a = 0; a < D; ++a) mn[a] = mx[a] = coord(order_[begin], a);
+    for (int a = 0; a < D; ++a) mn[a] = mx[a] = items_[begin].p[a];
     for (std::uint32_t i = begin + 1; i < end; ++i) {
       for (int a = 0; a < D; ++a) {
-        const double v = coord(order_[i], a);
+        const double v = items_[i].p[a];
         mn[a] = std::min(mn[a], v);
         mx[a] = std::max(mx[a], v);
       }
@@ -240,28 +284,32 @@ class KdTree : public Matcher {
     for (int a = 1; a < D; ++a)
       if (mx[a] - mn[a] > mx[axis] - mn[axis]) axis = a;
     const std::uint32_t mid = begin + c / 2;
-    std::nth_element(order_.begin() + begin, order_.begin() + mid, order_.begin() + end,
-                     [&](std::uint32_t x, std::uint32_t y) { return coord(x, axis) < coord(y, axis); });
-    double lo = coord(order_[begin], axis);
-    for (std::uint32_t i = begin + 1; i < mid; ++i) lo = std::max(lo, coord(order_[i], axis));
+    std::nth_element(items_.begin() + begin, items_.begin() + mid, items_.begin() + end,
+                     [axis](const Item& x, const Item& y) { return x.p[axis] < y.p[axis]; });
+    double lo = items_[begin].p[axis];
+    for (std::uint32_t i = begin + 1; i < mid; ++i) lo = std::max(lo, items_[i].p[axis]);
     nd.axis = axis;
     nd.lo = lo;
-    nd.hi = coord(order_[mid], axis);
+    nd.hi = items_[mid].p[axis];
     const std::size_t right = node + 1 + count_nodes(mid - begin);
     nd.begin = begin;
     nd.end = static_cast<std::uint32_t>(right);
+    // the points outside the left child lie at x_axis >= hi (or outside this cell), those outside
+    // the right child at x_axis <= lo
+    Cell left_cell = cell, right_cell = cell;
+    left_cell.hi[axis] = std::min(cell.hi[axis], nd.hi);
+    right_cell.lo[axis] = std::max(cell.lo[axis], nd.lo);
     if (tasks && c >= kdtree_detail::kParallelBuildFrom / 2) {
-#pragma omp task default(shared) firstprivate(node, begin, mid)
-      build(node + 1, begin, mid, tasks);
-      build(right, mid, end, tasks);
+#pragma omp task default(shared) firstprivate(node, begin, mid, left_cell)
+      build(node + 1, node, begin, mid, left_cell, tasks);
+      build(right, node, mid, end, right_cell, tasks);
 #pragma omp taskwait
     } else {
-      build(node + 1, begin, mid, false);
-      build(right, mid, end, false);
+      build(node + 1, node, begin, mid, left_cell, false);
+      build(right, node, mid, end, right_cell, false);
     }
   }
 
-  double coord(std::uint32_t i, int a) const { return src_[static_cast<std::size_t>(i) * D + a]; }
 
   // Prune a cell whose lower bound exceeds the current best. The bound is kept incrementally
   // (a few additions and subtractions per level), so it may exceed the true squared distance to
@@ -269,17 +317,95 @@ class KdTree : public Matcher {
   // are visited: they may hold a tie with a smaller index.
   static bool prune(double cell_d2, double best) { return cell_d2 * (1.0 - 1e-12) > best; }
 
+  // safe2_[pos] = (s / 2)^2 (1 - 1e-9), s the distance from target point pos to its nearest other
+  // target point. A query q with |q - p|^2 < safe2_ has p as its strict nearest neighbour: for any
+  // other point k, |q - p_k| >= s - |q - p| > s / 2 > |q - p| (triangle inequality), and the 1e-9
+  // margin is far above the rounding of the computed squares; duplicates give s = 0, never safe.
+  // In the loop's late iterations about a quarter of the warm starts end here (LiDAR pair at 0.25 m,
+  // the pose 2 mm / 0.03 deg away). Computed once, on the first warm-started match (a build-time
+  // pass would cost the preparation's knn-only trees a second search of every point).
+  void init_safe(int threads) const {
+    safe2_.assign(n_, 0.0);
+    if (n_ < 2) {
+      safe2_.assign(n_, std::numeric_limits<double>::infinity());
+      return;
+    }
+    std::vector<std::int64_t> idx(2 * n_);
+    std::vector<double> d2(2 * n_);
+    knn(pts_.data(), n_, 2, idx.data(), d2.data(), threads);
+    for (std::size_t i = 0; i < n_; ++i) safe2_[i] = 0.25 * d2[2 * i + 1] * (1.0 - 1e-9);
+  }
+
+  void scan_leaf(const Node& nd, const double* q, double& best, std::int64_t& bi) const {
+    for (std::uint32_t i = nd.begin; i < nd.end; ++i) {
+      const double d2 = dist2(q, &pts_[static_cast<std::size_t>(i) * D]);
+      if (d2 < best || (d2 == best && (bi < 0 || index_[i] < bi))) {
+        best = d2;
+        bi = index_[i];
+      }
+    }
+  }
+
+  // The leaf whose region holds q (closer child at every node).
+  std::size_t descend(const double* q) const {
+    std::size_t node = 0;
+    while (nodes_[node].axis >= 0) {
+      const Node& nd = nodes_[node];
+      const double v = q[nd.axis];
+      node = v - nd.lo < nd.hi - v ? node + 1 : nd.end;
+    }
+    return node;
+  }
+
+  // True when every point outside the node's subtree is strictly farther from q than best:
+  // such a point has |x_a - q_a| >= the distance from q_a to the cell bound on some axis a, and
+  // the rounded squares and sums are monotone, so its d2 >= that term > best (exact, no margin).
+  static bool inside(const Cell& c, const double* q, double best) {
+    for (int a = 0; a < D; ++a) {
+      const double l = q[a] - c.lo[a];
+      const double h = c.hi[a] - q[a];
+      if (!(l > 0.0 && l * l > best && h > 0.0 && h * h > best)) return false;
+    }
+    return true;
+  }
+
+  // Bottom-up search from a leaf (the warm start's, or q's own): scan it, then climb while the
+  // query ball around q with the current best radius leaves the current subtree, searching each
+  // sibling subtree top down. The same answer as a search from the root, but with a good start
+  // most queries stop after the first leaf or two (a near match of the previous pose).
+  void climb(std::size_t node, const double* q, double& best, std::int64_t& bi) const {
+    scan_leaf(nodes_[node], q, best, bi);
+    while (node != 0) {
+      const Cell& cell = cells_[node];
+      if (inside(cell, q, best)) return;
+      const std::size_t p = cell.parent;
+      const Node& pn = nodes_[p];
+      const int a = pn.axis;
+      std::size_t sib;
+      double o;
+      if (node == p + 1) {  // we come from the left child: its sibling starts at x_a >= hi
+        sib = pn.end;
+        const double dh = pn.hi - q[a];
+        o = dh > 0.0 ? dh * dh : 0.0;
+      } else {
+        sib = p + 1;
+        const double dl = q[a] - pn.lo;
+        o = dl > 0.0 ? dl * dl : 0.0;
+      }
+      if (!prune(o, best)) {
+        double off[D] = {};
+        off[a] = o;
+        nearest(sib, q, o, off, best, bi);
+      }
+      node = p;
+    }
+  }
+
   void nearest(std::size_t node, const double* q, double cell_d2, double* off, double& best,
                std::int64_t& bi) const {
     const Node& nd = nodes_[node];
     if (nd.axis < 0) {
-      for (std::uint32_t i = nd.begin; i < nd.end; ++i) {
-        const double d2 = dist2(q, &pts_[static_cast<std::size_t>(i) * D]);
-        if (d2 < best || (d2 == best && (bi < 0 || index_[i] < bi))) {
-          best = d2;
-          bi = index_[i];
-        }
-      }
+      scan_leaf(nd, q, best, bi);
       return;
     }
     const int a = nd.axis;
@@ -358,12 +484,19 @@ class KdTree : public Matcher {
   }
 
   std::size_t n_;
-  const double* src_ = nullptr;       // the constructor's points, during the build only
-  std::vector<std::uint32_t> order_;  // tree order -> input index, during the build only
+  struct Item {
+    double p[D];
+    std::uint32_t index;
+  };
+  std::vector<Item> items_;           // the points with their input index, during the build only
   std::vector<Node> nodes_;
   std::vector<double> pts_;           // n x D, tree order
   std::vector<std::int64_t> index_;   // tree order -> input index
   std::vector<std::uint32_t> inv_;    // input index -> tree order
+  mutable std::once_flag safe_once_;     // safe2_ is filled on the first warm-started match
+  mutable std::vector<double> safe2_;   // tree order -> squared "safe" radius (init_safe)
+  std::vector<Cell> cells_;            // node -> its Cell and parent
+  std::vector<std::uint32_t> leaf_of_;  // tree order -> its leaf node
 };
 
 // The tree of either dimension behind one type: what Python's _core.KdTree holds, and what the
