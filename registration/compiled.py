@@ -14,6 +14,7 @@ installed package, so that several builds can be tested side by side.
 
 from __future__ import annotations
 
+import importlib
 import importlib.machinery
 import importlib.util
 import os
@@ -47,7 +48,8 @@ def _import() -> tuple[ModuleType | None, str]:
             else:
                 return None, f"not found in {DEV_ENV}={folder}"
         else:
-            from . import _core as mod  # type: ignore[attr-defined]
+            # by name, not ``from . import _core``: this module must not import its own package
+            mod = importlib.import_module(f"{__package__}._core")
     except ImportError as exc:
         return None, f"not built ({exc})"
     if getattr(mod, "ABI", None) != ABI:

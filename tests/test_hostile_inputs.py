@@ -375,7 +375,9 @@ def test_version():
     import registration
 
     p = cli("--version")
-    assert p.returncode == 0 and p.stdout.strip() == f"registration {registration.__version__}"
+    from registration.compiled import status
+
+    assert p.returncode == 0 and p.stdout.strip() == f"registration {registration.__version__} ({status()})"
 
 
 def test_help_has_choices_and_no_type_noise():
