@@ -132,6 +132,9 @@ def valid_mask(cloud: Cloud) -> np.ndarray:
     (N,) bool array
         True for a valid point.
     """
+    core = compiled.core()
+    if core is not None and cloud.points.shape[0]:  # the same test in one pass over the points
+        return _core_valid(core, cloud)[0]
     p = cloud.points
     # one pass: |p|^2 is NaN/inf when any coordinate is, and 0 only at the origin (faster than
     # isfinite(p).all(1) & p.any(1): docs/measurements.md; coordinates beyond 1e154 m would overflow)
@@ -143,16 +146,25 @@ def valid_mask(cloud: Cloud) -> np.ndarray:
     return keep
 
 
+def _core_valid(core: Any, cloud: Cloud) -> tuple[np.ndarray, int, float]:
+    """``_core.valid_mask``: (the mask, how many finite invalid points overflow, their largest |coordinate|)."""
+    normals = None if cloud.normals is None else _c_points(cloud.normals)
+    keep, n_big, worst = core.valid_mask(_c_points(cloud.points), normals)
+    return keep, int(n_big), float(worst)
+
+
 def _refuse_overflow(dropped: np.ndarray, name: str) -> None:
     """Finite points whose squared norm overflows (beyond ~1e154 m) are a unit or encoding error,
     not "no returns": say so instead of dropping them silently."""
     with np.errstate(invalid="ignore"):
         big = np.isfinite(dropped).all(axis=1) & (np.abs(dropped).max(axis=1, initial=0.0) > 1e150)
     if big.any():  # (the origin and NaN/inf rows are the expected invalid points)
-        n = int(big.sum())
-        worst = float(np.abs(dropped[big]).max())
-        raise RegistrationError(f"{name}: {n} points have coordinates up to {worst:.3g}, beyond what float64 "
-                                f"can square (~1e154): not metres, or not coordinates")
+        _overflow_error(name, int(big.sum()), float(np.abs(dropped[big]).max()))
+
+
+def _overflow_error(name: str, n: int, worst: float) -> None:
+    raise RegistrationError(f"{name}: {n} points have coordinates up to {worst:.3g}, beyond what float64 "
+                            f"can square (~1e154): not metres, or not coordinates")
 
 
 def drop_invalid(cloud: Cloud, name: str, min_points: int) -> tuple[Cloud, int]:
@@ -162,10 +174,16 @@ def drop_invalid(cloud: Cloud, name: str, min_points: int) -> tuple[Cloud, int]:
     fewer than ``min_points`` remain.
     """
     p = cloud.points
-    keep = valid_mask(cloud)
-    if not keep.all():
-        _refuse_overflow(cloud.points[~keep], name)
-    n_drop = int(p.shape[0] - keep.sum())
+    core = compiled.core()
+    if core is not None and p.shape[0]:
+        keep, n_big, worst = _core_valid(core, cloud)
+        if n_big:
+            _overflow_error(name, n_big, worst)
+    else:
+        keep = valid_mask(cloud)
+        if not keep.all():
+            _refuse_overflow(cloud.points[~keep], name)
+    n_drop = int(p.shape[0] - np.count_nonzero(keep))
     if n_drop:
         cloud = cloud.select(keep)
     if len(cloud) < min_points:

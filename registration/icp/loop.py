@@ -347,7 +347,9 @@ def _check_voxels(levels: list[Level], source: Cloud, target: Cloud) -> None:
     voxels = [lv.voxel_size for lv in levels if lv.voxel_size is not None]
     if not voxels:
         return
-    extent = max(float(np.ptp(c.points, axis=0).max()) for c in (source, target))
+    # per-column reductions: np.ptp(axis=0) costs 8x as much on a tall (N, 3) array (2.8 ms on
+    # the 70k-point LiDAR scan, twice per registration)
+    extent = max(float(col.max() - col.min()) for c in (source, target) for col in c.points.T)
     if extent <= 0.0:
         return
     for v in voxels:

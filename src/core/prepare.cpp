@@ -24,6 +24,7 @@
 #include <optional>
 #include <stdexcept>
 #include <string>
+#include <tuple>
 #include <vector>
 
 #include <Eigen/Core>
@@ -701,6 +702,51 @@ std::optional<NpArray> py_voxel_downsample(const CArray& points, double voxel, i
   return to_numpy(std::move(*out), {m, static_cast<std::size_t>(d)});
 }
 
+// preprocess.valid_mask in one pass, and what preprocess._refuse_overflow needs: the points
+// registration uses (|p|^2 finite and > 0: not NaN/inf, not the sensor's "no return" at the
+// origin; finite normals when given), and among the others the finite ones whose squares overflow
+// (beyond 1e150 m: a unit or encoding error, refused in Python with their count and worst value).
+std::tuple<nb::ndarray<nb::numpy, bool>, std::int64_t, double> py_valid_mask(const CArray& points,
+                                                                           std::optional<CArray> normals) {
+  const int d = dim_of(points);
+  const std::size_t n = points.shape(0);
+  const double* nrm = nullptr;
+  if (normals) {
+    if (normals->ndim() != 2 || normals->shape(0) != n || static_cast<int>(normals->shape(1)) != d)
+      throw nb::value_error("normals must have the shape of points");
+    nrm = normals->data();
+  }
+  auto* keep = new std::vector<std::uint8_t>(n);
+  std::int64_t n_big = 0;
+  double worst = 0.0;
+  {
+    nb::gil_scoped_release release;
+    const double* p = points.data();
+    for (std::size_t i = 0; i < n; ++i) {
+      const double* q = p + i * d;
+      double s2 = 0.0, amax = 0.0;
+      bool finite = true;
+      for (int a = 0; a < d; ++a) {
+        s2 += q[a] * q[a];
+        finite = finite && std::isfinite(q[a]);
+        amax = std::max(amax, std::fabs(q[a]));
+      }
+      bool ok = std::isfinite(s2) && s2 > 0.0;
+      if (ok && nrm)
+        for (int a = 0; a < d; ++a) ok = ok && std::isfinite(nrm[i * d + a]);
+      (*keep)[i] = ok;
+      if (!ok && finite && amax > 1e150) {
+        ++n_big;
+        worst = std::max(worst, amax);
+      }
+    }
+  }
+  nb::capsule owner(keep, [](void* v) noexcept { delete static_cast<std::vector<std::uint8_t>*>(v); });
+  const std::size_t shape[1] = {n};
+  nb::ndarray<nb::numpy, bool> mask(reinterpret_cast<bool*>(keep->data()), 1, shape, owner);
+  return {mask, n_big, worst};
+}
+
 nb::ndarray<nb::numpy, std::int64_t> py_spatial_order(const CArray& points, double cell) {
   const int d = dim_of(points);
   const std::size_t n = points.shape(0);
@@ -775,6 +821,9 @@ nb::tuple py_prepare(const CArray& points, std::optional<double> voxel, int k, b
 }  // namespace
 
 void bind_prepare(nb::module_& m) {
+  m.def("valid_mask", &py_valid_mask, nb::arg("points"), nb::arg("normals").none() = nb::none(),
+        "preprocess.valid_mask of points (n, d) (and normals): (keep (n,) bool, the number of finite invalid "
+        "points beyond 1e150, the largest |coordinate| among them).");
   m.def("voxel_downsample", &py_voxel_downsample, nb::arg("points"), nb::arg("voxel"), nb::arg("threads") = 0,
         "Centroids of the points (n, d) in each voxel, bit-identical to Open3D's voxel_down_sample, in "
         "spatial_order(centroids, voxel) order, (m, d); None when the grid needs more than 63 bits to index. "
