@@ -252,3 +252,27 @@ def test_prepare_is_the_level_in_one_call(lidar):
     with pytest.raises(ValueError, match=r"\(n, 3\)"):
         core.prepare(lidar[:, :2].copy(), 0.25, 7, True, 0)  # normals are 3D
     assert core.prepare(lidar[:, :2].copy(), 0.25, 7, False, 0)[0].shape[1] == 2
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_valid_mask_and_overflow_refusal_match_numpy(d):
+    rng = np.random.default_rng(7)
+    p = rng.normal(0.0, 10.0, (5000, d))
+    p[rng.choice(5000, 300, replace=False)] = 0.0  # "no return"
+    for bad in (np.nan, np.inf, -np.inf, 1e-200):  # 1e-200: its square underflows to the origin
+        p[rng.choice(5000, 50, replace=False), rng.integers(0, d)] = bad
+    normals = rng.normal(0.0, 1.0, (5000, d))
+    normals[rng.choice(5000, 40, replace=False), 0] = np.nan
+    for cloud in (Cloud(p), Cloud(p, normals=normals)):
+        assert np.array_equal(pp.valid_mask(cloud), pure(pp.valid_mask, cloud))
+        got, n_got = pp.drop_invalid(cloud, "s", 3)
+        ref, n_ref = pure(pp.drop_invalid, cloud, "s", 3)
+        assert n_got == n_ref and np.array_equal(got.points, ref.points)
+    huge = p.copy()
+    huge[[3, 9], 0] = [3e160, -5e170]  # finite, but their squares overflow: refused, in both, alike
+    msgs = []
+    for fn in (pp.drop_invalid, lambda *a: pure(pp.drop_invalid, *a)):
+        with pytest.raises(pp.RegistrationError) as err:
+            fn(Cloud(huge), "source", 3)
+        msgs.append(str(err.value))
+    assert msgs[0] == msgs[1] and "2 points" in msgs[0] and "5e+170" in msgs[0]

@@ -58,13 +58,19 @@ void trim(std::vector<std::int64_t>& sel, const std::vector<double>& dist, doubl
   const double kf = std::floor(ratio * static_cast<double>(K) + 1e-9);  // 0.29 * 100 is 28.999...
   const std::size_t k = std::max(min_keep, kf > 0.0 ? static_cast<std::size_t>(kf) : std::size_t{0});
   if (k >= K) return;
-  std::nth_element(sel.begin(), sel.begin() + static_cast<std::ptrdiff_t>(k - 1), sel.end(),
-                   [&](std::int64_t a, std::int64_t b) {
-                     const double da = dist[static_cast<std::size_t>(a)], db = dist[static_cast<std::size_t>(b)];
-                     return da < db || (da == db && a < b);
-                   });
-  sel.resize(k);
-  std::sort(sel.begin(), sel.end());
+  // the k-th smallest (distance, index) is the cut; the pairs up to it are then taken in one pass
+  // over sel, which is in increasing source order already (no sort of the kept pairs)
+  const auto before = [&](std::int64_t a, std::int64_t b) {
+    const double da = dist[static_cast<std::size_t>(a)], db = dist[static_cast<std::size_t>(b)];
+    return da < db || (da == db && a < b);
+  };
+  std::vector<std::int64_t> part(sel);
+  std::nth_element(part.begin(), part.begin() + static_cast<std::ptrdiff_t>(k - 1), part.end(), before);
+  const std::int64_t cut = part[k - 1];
+  std::size_t kept = 0;
+  for (std::size_t i = 0; i < K; ++i)
+    if (!before(cut, sel[i])) sel[kept++] = sel[i];
+  sel.resize(kept);
 }
 
 }  // namespace
