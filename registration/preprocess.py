@@ -34,6 +34,7 @@ class FeatureOptions(Protocol):
     normals: Literal["auto", "scan", "pca"]
     normal_k: int | None
     min_linearity: float
+    threads: int | None
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,7 @@ def features(cloud: Cloud, needs: FeatureNeeds, cfg: FeatureOptions) -> Cloud:
     Covariances: plane-regularised GICP covariances (Segal et al. 2009).
     """
     changes = {}
+    quality: np.ndarray | None = None
     if needs.normals and cloud.normals is None:
         use_scan = cfg.normals == "scan" or (cfg.normals == "auto" and cloud.ordered and cloud.dim == 2)
         if use_scan:
@@ -85,18 +87,22 @@ def features(cloud: Cloud, needs: FeatureNeeds, cfg: FeatureOptions) -> Cloud:
                 raise RegistrationError("normals='scan' needs an ordered scan; use normals='pca'")
             normals, quality = scan_normals(cloud)
         elif cloud.dim == 3 and cfg.min_linearity == 0.0:
-            normals, quality = o3d_normals(cloud.points, neighbours(cfg, 3, needs.voxelised)), None
+            normals, quality = o3d_normals(cloud.points, neighbours(cfg, 3, needs.voxelised), cfg.threads), None
         else:
-            normals, quality = pca_normals(cloud.points, neighbours(cfg, cloud.dim, needs.voxelised))
+            normals, quality = pca_normals(cloud.points, neighbours(cfg, cloud.dim, needs.voxelised), cfg.threads)
         changes["normals"] = normals
         if cfg.min_linearity > 0.0 and quality is not None:
             cloud = cloud.with_(**changes).select(quality >= cfg.min_linearity)
             changes = {}
     if needs.covariances and cloud.covariances is None:
-        if cloud.dim == 3:
-            changes["covariances"] = o3d_gicp_covariances(cloud.points, neighbours(cfg, 3, needs.voxelised))
+        k = neighbours(cfg, cloud.dim, needs.voxelised)
+        if cloud.dim == 3 and quality is None and "normals" in changes:
+            # the normals just estimated are o3d_gicp_covariances' own (same points, same k)
+            changes["covariances"] = plane_covariances(changes["normals"])
+        elif cloud.dim == 3:
+            changes["covariances"] = o3d_gicp_covariances(cloud.points, k, threads=cfg.threads)
         else:
-            changes["covariances"] = gicp_covariances(cloud.points, neighbours(cfg, cloud.dim, needs.voxelised))
+            changes["covariances"] = gicp_covariances(cloud.points, k, threads=cfg.threads)
     return cloud.with_(**changes) if changes else cloud
 
 

@@ -172,12 +172,15 @@ class Pyramid:
         The variant's needs (normals on the target; covariances on both).
     normal_gate : bool
         The normal gate is on: both clouds need normals.
+    threads : int or None
+        Threads of the voxel downsampling (``ICPConfig.threads``; None: the measured default).
     """
 
     def __init__(self, source: Cloud, target: Cloud, levels: list[Level],
                  prepare: Callable[[Cloud, Role, FeatureNeeds], PreparedCloud],
-                 needs_normals: bool, needs_covariances: bool, normal_gate: bool) -> None:
+                 needs_normals: bool, needs_covariances: bool, normal_gate: bool, threads: int | None = None) -> None:
         self.source, self.target = source, target
+        self.threads = threads
         self.levels = list(levels)
         self._prepare = prepare
         self._needs = (needs_normals, needs_covariances, normal_gate)
@@ -207,7 +210,7 @@ class Pyramid:
 
     def with_levels(self, levels: list[Level]) -> Pyramid:
         """The same clouds and preparation with other levels (nothing prepared yet)."""
-        return Pyramid(self.source, self.target, levels, self._prepare, *self._needs)
+        return Pyramid(self.source, self.target, levels, self._prepare, *self._needs, self.threads)
 
     def finest(self) -> LevelClouds:
         """The last (full-resolution or finest-voxel) level, on which the diagnostics are computed."""
@@ -220,7 +223,7 @@ class Pyramid:
             roles: tuple[tuple[Role, Cloud, bool], ...] = (("source", self.source, normal_gate),
                                                            ("target", self.target, needs_normals or normal_gate))
             for role, cloud, normals in roles:
-                c = cloud if voxel is None else voxel_downsample(cloud, voxel)
+                c = cloud if voxel is None else voxel_downsample(cloud, voxel, self.threads)
                 if len(c) < lie.dof(c.dim):
                     raise RegistrationError(
                         f"{role} has {len(c)} points at voxel size {voxel}; use a smaller voxel_size"

@@ -182,8 +182,9 @@ class ICPConfig(_Strict):
     remove_outliers: bool = Field(False, description="Statistical outlier removal (Open3D) before registering.")
     outlier_neighbors: int = Field(20, ge=2, le=200, description="Neighbours for statistical outlier removal.")
     outlier_std_ratio: float = Field(2.0, gt=0, description="Std-dev multiple beyond which a point is an outlier.")
-    threads: int | None = Field(None, ge=1, le=256, description="Threads for the compiled core, the kd-tree and the backends (None: all cores where "
-        "the work is large enough to pay).")
+    threads: int | None = Field(None, ge=1, le=256, description=(
+        "Threads for the compiled core, the kd-tree and the backends (None: all cores where the work is "
+        "large enough to pay)."))
     # --- associate
     correspondence: Literal["kdtree", "projective"] = Field(
         "kdtree", description="Nearest neighbour by kd-tree, or projective matching (ordered 2D scans; 3D range image)."

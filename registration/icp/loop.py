@@ -237,7 +237,8 @@ class ICP:
         _check_voxels(levels, src.cloud, tgt.cloud)
         pyramid = Pyramid(src.cloud, tgt.cloud, levels,
                           lambda cloud, role, needs: prepare(cloud, role, needs, cfg),
-                          self.solver.needs_normals, self.solver.needs_covariances, cfg.normal_gate_deg is not None)
+                          self.solver.needs_normals, self.solver.needs_covariances, cfg.normal_gate_deg is not None,
+                          cfg.threads)
         return PreparedPair(src.cloud, tgt.cloud, frame, pyramid, T0, frame.centred(T0), src.n_dropped, tgt.n_dropped)
 
     def _prepare(self, cloud: Cloud, name: str) -> _Prepared:
