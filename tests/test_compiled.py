@@ -67,7 +67,7 @@ def test_progress_is_told_every_iteration(monkeypatch, pure):
     calls: list[tuple[int, int, float, int]] = []
     res = align(src, tgt, variant="point_to_line", progress=lambda *a: calls.append(a), pyramid=[{"stride": 2}])
     assert len(calls) == res.iterations == len(res.history)
-    for (level, it, cost, n), rec in zip(calls, res.history, strict=True):
+    for (level, _it, cost, n), rec in zip(calls, res.history, strict=True):
         assert level == rec.level and n == rec.n_inliers and cost == pytest.approx(rec.cost, rel=1e-12)
     assert {c[0] for c in calls} == {0, 1}  # both levels
     assert [c[1] for c in calls] == list(range(len(calls)))  # numbered across the levels
