@@ -9,11 +9,10 @@ Two indexes, chosen by dimension (the measurements: docs/measurements.md, "Assoc
   it saves on a few hundred points).
 
 With the compiled core (``registration.compiled.core()`` not None) both dimensions use its
-``_core.KdTree`` instead (src/core/kdtree.hpp): the same exact nearest neighbours, per call as fast
-as small_gicp in 3D (0.7x its time with the compiled loop's warm start) and 6-15x faster than
-cKDTree on 180- and 1081-beam scans; the compiled loop searches the same tree
-(``KDTreeMatcher.core``). Exact ties go to the smallest target index there; small_gicp and cKDTree
-leave them undefined.
+``_core.KdTree`` instead (src/core/kdtree.hpp): the same exact nearest neighbours (its speed against
+both: README, "Compiled core"); the compiled loop searches the same tree (``KDTreeMatcher.core``),
+warm-started from its previous matches. Exact ties go to the smallest target index there;
+small_gicp and cKDTree leave them undefined.
 """
 
 from __future__ import annotations
