@@ -6,7 +6,6 @@ from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from . import compiled, lie
 from .types import Cloud, RegistrationError
@@ -209,6 +208,7 @@ def _pca(points: np.ndarray, nbr: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
 
 def _neighbours(points: np.ndarray, k: int) -> np.ndarray:
     k = min(k, points.shape[0])
+    from scipy.spatial import cKDTree  # here, not at import: only the numpy path uses it (CLI start-up)
     _, nbr = cKDTree(points).query(points, k=k, workers=-1 if points.shape[0] > 20000 else 1)
     return nbr.reshape(points.shape[0], k)
 

@@ -20,7 +20,6 @@ from __future__ import annotations
 import os
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .. import compiled
 
@@ -69,6 +68,7 @@ class KDTreeMatcher:
             self.tree = None
         else:
             self.sg_tree = None
+            from scipy.spatial import cKDTree  # here, not at import: only the numpy path uses it (CLI start-up)
             self.tree = cKDTree(target_points, balanced_tree=False, compact_nodes=False)
 
     @classmethod

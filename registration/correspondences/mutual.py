@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 
 def mutual_mask(source_t: np.ndarray, target_points: np.ndarray, idx: np.ndarray) -> np.ndarray:
@@ -28,6 +27,8 @@ def mutual_mask(source_t: np.ndarray, target_points: np.ndarray, idx: np.ndarray
     out = np.zeros(source_t.shape[0], dtype=bool)
     if not ok.any():
         return out
+    from scipy.spatial import cKDTree  # here, not at import: only the numpy path uses it (CLI start-up)
+
     sel = np.flatnonzero(ok)
     _, back = cKDTree(source_t).query(target_points[idx[sel]], k=1)
     out[sel] = back == sel
