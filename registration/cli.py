@@ -524,9 +524,9 @@ def _plot(path: Path | None, result, src, tgt, T0) -> list[str]:
 
 def _core_note(cfg) -> list[str]:
     """A note when our loop runs in numpy because the compiled core is not built (no silent slow path)."""
-    from .compiled import PURE_ENV, core, status
+    from .compiled import core, forced_pure, status
 
-    if cfg.backend != "native" or core() is not None or os.environ.get(PURE_ENV, "") not in ("", "0"):
+    if cfg.backend != "native" or core() is not None or forced_pure():
         return []
     return [f"note: {status()}; the numpy loop gives the same result, several times slower "
             "(reinstall with a C++ compiler and Eigen: README, 'Compiled core')"]

@@ -22,7 +22,9 @@ import sys
 from pathlib import Path
 from types import ModuleType
 
-__all__ = ["PURE_ENV", "core", "status"]
+import numpy as np
+
+__all__ = ["PURE_ENV", "c_array", "core", "forced_pure", "status", "threads_arg"]
 
 PURE_ENV = "REGISTRATION_PURE_PYTHON"
 DEV_ENV = "REGISTRATION_CORE_PATH"
@@ -57,10 +59,25 @@ def _import() -> tuple[ModuleType | None, str]:
     return mod, "compiled core"
 
 
+def forced_pure() -> bool:
+    """Whether ``REGISTRATION_PURE_PYTHON`` asks for the numpy code (any value but empty or ``0``)."""
+    return os.environ.get(PURE_ENV, "") not in ("", "0")
+
+
+def c_array(a: np.ndarray) -> np.ndarray:
+    """``a`` as the C-contiguous float64 array the core's functions take (no copy when it is one)."""
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def threads_arg(threads: int | None) -> int:
+    """A thread count as the core takes it: ``threads``, or 0 for None (the core's measured default)."""
+    return 0 if threads is None else int(threads)
+
+
 def core() -> ModuleType | None:
     """The ``_core`` module, or None when it is switched off (``REGISTRATION_PURE_PYTHON``) or not built."""
     global _loaded
-    if os.environ.get(PURE_ENV, "") not in ("", "0"):
+    if forced_pure():
         return None
     if _loaded is None:
         _loaded = _import()
@@ -69,7 +86,7 @@ def core() -> ModuleType | None:
 
 def status() -> str:
     """One line for ``--version`` and reports: which implementation a registration runs."""
-    if os.environ.get(PURE_ENV, "") not in ("", "0"):
+    if forced_pure():
         return f"numpy loop ({PURE_ENV}=1)"
     core()
     assert _loaded is not None

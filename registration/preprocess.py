@@ -153,8 +153,8 @@ def valid_mask(cloud: Cloud) -> np.ndarray:
 
 def _core_valid(core: Any, cloud: Cloud) -> tuple[np.ndarray, int, float]:
     """``_core.valid_mask``: (the mask, how many finite invalid points overflow, their largest |coordinate|)."""
-    normals = None if cloud.normals is None else _c_points(cloud.normals)
-    keep, n_big, worst = core.valid_mask(_c_points(cloud.points), normals)
+    normals = None if cloud.normals is None else compiled.c_array(cloud.normals)
+    keep, n_big, worst = core.valid_mask(compiled.c_array(cloud.points), normals)
     return keep, int(n_big), float(worst)
 
 
@@ -213,16 +213,6 @@ def _neighbours(points: np.ndarray, k: int) -> np.ndarray:
     return nbr.reshape(points.shape[0], k)
 
 
-def _c_points(points: np.ndarray) -> np.ndarray:
-    """``points`` as the C-contiguous float64 array the compiled core reads (no copy when it is one)."""
-    return np.ascontiguousarray(points, dtype=np.float64)
-
-
-def _core_threads(threads: int | None) -> int:
-    """The core's thread argument: ``threads``, or 0 (None: all cores where the work is large enough)."""
-    return 0 if threads is None else int(threads)
-
-
 def pca_normals(points: np.ndarray, k: int, threads: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Normals from a PCA of the k nearest neighbours (Hoppe et al., SIGGRAPH 1992).
 
@@ -253,7 +243,7 @@ def pca_normals(points: np.ndarray, k: int, threads: int | None = None) -> tuple
     """
     core = compiled.core()
     if core is not None and points.shape[0] > 0:
-        normals, linearity = core.pca_normals(_c_points(points), int(k), _core_threads(threads))
+        normals, linearity = core.pca_normals(compiled.c_array(points), int(k), compiled.threads_arg(threads))
         return normals, linearity
     evals, evecs, _ = _pca(points, _neighbours(points, k))
     normals = evecs[:, :, 0]
@@ -320,7 +310,7 @@ def gicp_covariances(points: np.ndarray, k: int, eps: float = 1e-3, threads: int
     """
     core = compiled.core()
     if core is not None and points.shape[0] > 0:
-        normals, _ = core.pca_normals(_c_points(points), int(k), _core_threads(threads))
+        normals, _ = core.pca_normals(compiled.c_array(points), int(k), compiled.threads_arg(threads))
         return _plane_covariances_nd(normals, eps)
     _, evecs, _ = _pca(points, _neighbours(points, k))
     d = points.shape[1]
@@ -399,7 +389,7 @@ def voxel_downsample(cloud: Cloud, voxel: float, threads: int | None = None) -> 
     """
     core = compiled.core()
     if core is not None:
-        down = core.voxel_downsample(_c_points(cloud.points), float(voxel), _core_threads(threads))
+        down = core.voxel_downsample(compiled.c_array(cloud.points), float(voxel), compiled.threads_arg(threads))
         if down is not None:
             return Cloud(down)
     down = np.asarray(_to_o3d(cloud.points).voxel_down_sample(voxel).points)[:, : cloud.dim]
@@ -504,7 +494,7 @@ def o3d_normals(points: np.ndarray, k: int, threads: int | None = None) -> np.nd
     core = compiled.core()
     if core is not None:
         p3 = points if points.shape[1] == 3 else np.column_stack([points, np.zeros(len(points))])
-        normals: np.ndarray = core.normals(_c_points(p3), int(k), _core_threads(threads))
+        normals: np.ndarray = core.normals(compiled.c_array(p3), int(k), compiled.threads_arg(threads))
         return normals
     import open3d as o3d
 

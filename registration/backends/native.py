@@ -32,8 +32,8 @@ __all__ = ["NativeBackend"]
 
 
 def _c(a: np.ndarray | None) -> np.ndarray | None:
-    """``a`` as a C-contiguous float64 array (no copy when it already is one), or None."""
-    return None if a is None else np.ascontiguousarray(a, dtype=np.float64)
+    """``a`` as the core takes it (``compiled.c_array``), or None."""
+    return None if a is None else compiled.c_array(a)
 
 
 def _pairs_kept(stop: StopReason, sel: np.ndarray | None, tidx: np.ndarray | None
@@ -121,7 +121,7 @@ class NativeBackend(LevelBackend):
             max_correspondence_distance=None if dmax is None else float(dmax), normal_gate_min=gate_min,
             mutual=bool(cfg.mutual), trim_ratio=float(cfg.trim_ratio), degeneracy_threshold=thr,
             translation_tolerance=float(cfg.translation_tolerance), rotation_tolerance=float(cfg.rotation_tolerance),
-            cost_tolerance=float(cfg.cost_tolerance), threads=int(cfg.threads or 0), level=li,
+            cost_tolerance=float(cfg.cost_tolerance), threads=compiled.threads_arg(cfg.threads), level=li,
             first_iteration=first_iteration, progress=ctx.progress, **terms,
         )
         records = [IterationRecord(li, *row) for row in rows]

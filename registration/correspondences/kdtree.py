@@ -59,7 +59,7 @@ class KDTreeMatcher:
         mod = compiled.core()
         # (a developer's build of some parts only, CORE_PARTS, may lack the association part)
         if mod is not None and hasattr(mod, "KdTree") and self.dim in (2, 3):
-            self.core = mod.KdTree(np.ascontiguousarray(target_points, dtype=np.float64), int(threads or 0))
+            self.core = mod.KdTree(compiled.c_array(target_points), compiled.threads_arg(threads))
             self.sg_tree, self.tree = None, None
         elif self.dim == 3 and _sg is not None:
             # a parallel build pays from a few thousand points
@@ -82,7 +82,7 @@ class KDTreeMatcher:
     def neighbour_spacing(self, query: np.ndarray) -> np.ndarray:
         """(N,) distance of each query point (a point *of the target*) to its nearest other target point."""
         if self.core is not None:
-            return self.core.neighbour_spacing(np.ascontiguousarray(query, dtype=np.float64))
+            return self.core.neighbour_spacing(compiled.c_array(query))
         n = query.shape[0]
         threads = self.threads or (-1 if n >= _PARALLEL_FROM else 1)
         if self.sg_tree is not None:
@@ -109,7 +109,7 @@ class KDTreeMatcher:
             Target index of the match, ``-1`` where there is none.
         """
         if self.core is not None:  # same contract: dist <= max_distance kept, else inf / -1
-            return self.core.match(np.ascontiguousarray(query, dtype=np.float64), max_distance)
+            return self.core.match(compiled.c_array(query), max_distance)
         n = query.shape[0]
         threads = self.threads or (-1 if n >= _PARALLEL_FROM else 1)
         if self.sg_tree is not None:

@@ -55,7 +55,7 @@ def nearest_candidate(points: np.ndarray, query: np.ndarray, cand: np.ndarray, m
 
 def _core_match(core, query: np.ndarray, max_distance: float | None) -> tuple[np.ndarray, np.ndarray]:
     """``core.match`` on a C-contiguous float64 copy of ``query`` (the numpy code promotes the same way)."""
-    q = np.ascontiguousarray(query, dtype=float)
+    q = compiled.c_array(query)
     return core.match(q, None if max_distance is None else float(max_distance))
 
 
@@ -113,7 +113,7 @@ class ProjectiveMatcher:
         #: the compiled matcher over these arrays (``_core.BeamMatcher``), None on the numpy path
         self.core = None
         if core is not None and hasattr(core, "BeamMatcher") and self.window >= 0:
-            self.core = core.BeamMatcher(np.ascontiguousarray(self.points, dtype=float), self.origin,
+            self.core = core.BeamMatcher(compiled.c_array(self.points), self.origin,
                                          self.angle_min, self.sign, self.inc, self.table, self.offsets)
 
     def match(self, query: np.ndarray, max_distance: float | None) -> tuple[np.ndarray, np.ndarray]:
@@ -184,7 +184,7 @@ class SphericalProjectiveMatcher:
         #: the compiled matcher over these arrays (``_core.RangeImageMatcher``), None on the numpy path
         self.core = None
         if core is not None and hasattr(core, "RangeImageMatcher") and self.dr.size > 0:
-            self.core = core.RangeImageMatcher(np.ascontiguousarray(self.points, dtype=float), self.origin,
+            self.core = core.RangeImageMatcher(compiled.c_array(self.points), self.origin,
                                                self.table, self.el_min, self.el_scale, self.dr, self.dc)
 
     def _pixels(self, rel: np.ndarray, rng: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
