@@ -311,20 +311,12 @@ def gicp_covariances(points: np.ndarray, k: int, eps: float = 1e-3, threads: int
     core = compiled.core()
     if core is not None and points.shape[0] > 0:
         normals, _ = core.pca_normals(compiled.c_array(points), int(k), compiled.threads_arg(threads))
-        return _plane_covariances_nd(normals, eps)
+        return plane_covariances(normals, eps)
     _, evecs, _ = _pca(points, _neighbours(points, k))
     d = points.shape[1]
     lam = np.ones(d)
     lam[0] = eps
     return np.einsum("nij,j,nkj->nik", evecs, lam, evecs)
-
-
-def _plane_covariances_nd(normals: np.ndarray, eps: float) -> np.ndarray:
-    """``I - (1 - eps) n n^T`` for (N, d) unit normals, d = 2 or 3: (N, d, d)."""
-    d = normals.shape[1]
-    C = -(1.0 - eps) * (normals[:, :, None] * normals[:, None, :])
-    C[:, range(d), range(d)] += 1.0
-    return C
 
 
 def stride(cloud: Cloud, step: int) -> Cloud:
@@ -508,20 +500,22 @@ def plane_covariances(normals: np.ndarray, eps: float = 1e-3) -> np.ndarray:
 
     Parameters
     ----------
-    normals : (N, 3) array
-        Unit normals (the eigenvector of the smallest eigenvalue of each neighbourhood's covariance).
+    normals : (N, d) array
+        Unit normals (the eigenvector of the smallest eigenvalue of each neighbourhood's covariance),
+        d = 3, or 2 for the 2D covariances (``V diag(eps, 1) V^T``).
     eps : float
         Variance along the normal relative to the in-plane variance 1.
 
     Returns
     -------
-    (N, 3, 3) array
+    (N, d, d) array
         ``V diag(eps, 1, 1) V^T`` for the eigenvectors V of each neighbourhood, which only needs the
         normal: the in-plane eigenvalues are equal, so their eigenvectors do not matter.
     """
     n = np.asarray(normals, dtype=np.float64)
+    d = n.shape[1]
     C = -(1.0 - eps) * (n[:, :, None] * n[:, None, :])
-    C[:, [0, 1, 2], [0, 1, 2]] += 1.0
+    C[:, range(d), range(d)] += 1.0
     return C
 
 
