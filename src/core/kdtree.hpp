@@ -401,6 +401,23 @@ class KdTree : public Matcher {
     }
   }
 
+  // Which child of an inner node the search enters first (the one nearer to q along the split
+  // axis), and the squared distance from q to the farther child's extent along that axis (0 when
+  // q lies inside it): the exact and the k-nearest search descend alike.
+  struct Descent {
+    std::size_t near_child, far_child;
+    double far_off;
+  };
+
+  static Descent descend(std::size_t node, const Node& nd, const double* q) {
+    const double v = q[nd.axis];
+    const double dl = v - nd.lo;  // > 0: q is right of the left child's extent
+    const double dh = nd.hi - v;  // > 0: q is left of the right child's extent
+    if (dl < dh)  // closer to the left child
+      return {node + 1, nd.end, dh > 0.0 ? dh * dh : 0.0};
+    return {nd.end, node + 1, dl > 0.0 ? dl * dl : 0.0};
+  }
+
   void nearest(std::size_t node, const double* q, double cell_d2, double* off, double& best,
                std::int64_t& bi) const {
     const Node& nd = nodes_[node];
@@ -408,28 +425,14 @@ class KdTree : public Matcher {
       scan_leaf(nd, q, best, bi);
       return;
     }
-    const int a = nd.axis;
-    const double v = q[a];
-    const double dl = v - nd.lo;  // > 0: q is right of the left child's extent
-    const double dh = nd.hi - v;  // > 0: q is left of the right child's extent
-    std::size_t near_child, far_child;
-    double far_off;
-    if (dl < dh) {  // closer to the left child
-      near_child = node + 1;
-      far_child = nd.end;
-      far_off = dh > 0.0 ? dh * dh : 0.0;
-    } else {
-      near_child = nd.end;
-      far_child = node + 1;
-      far_off = dl > 0.0 ? dl * dl : 0.0;
-    }
-    nearest(near_child, q, cell_d2, off, best, bi);
-    const double old = off[a];
-    const double far_d2 = cell_d2 + far_off - old;
+    const Descent c = descend(node, nd, q);
+    nearest(c.near_child, q, cell_d2, off, best, bi);
+    const double old = off[nd.axis];
+    const double far_d2 = cell_d2 + c.far_off - old;
     if (!prune(far_d2, best)) {
-      off[a] = far_off;
-      nearest(far_child, q, far_d2, off, best, bi);
-      off[a] = old;
+      off[nd.axis] = c.far_off;
+      nearest(c.far_child, q, far_d2, off, best, bi);
+      off[nd.axis] = old;
     }
   }
 
@@ -453,28 +456,14 @@ class KdTree : public Matcher {
       }
       return;
     }
-    const int a = nd.axis;
-    const double v = q[a];
-    const double dl = v - nd.lo;
-    const double dh = nd.hi - v;
-    std::size_t near_child, far_child;
-    double far_off;
-    if (dl < dh) {
-      near_child = node + 1;
-      far_child = nd.end;
-      far_off = dh > 0.0 ? dh * dh : 0.0;
-    } else {
-      near_child = nd.end;
-      far_child = node + 1;
-      far_off = dl > 0.0 ? dl * dl : 0.0;
-    }
-    k_nearest(near_child, q, cell_d2, off, k, ri, rd);
-    const double old = off[a];
-    const double far_d2 = cell_d2 + far_off - old;
+    const Descent c = descend(node, nd, q);
+    k_nearest(c.near_child, q, cell_d2, off, k, ri, rd);
+    const double old = off[nd.axis];
+    const double far_d2 = cell_d2 + c.far_off - old;
     if (!prune(far_d2, rd[k - 1])) {
-      off[a] = far_off;
-      k_nearest(far_child, q, far_d2, off, k, ri, rd);
-      off[a] = old;
+      off[nd.axis] = c.far_off;
+      k_nearest(c.far_child, q, far_d2, off, k, ri, rd);
+      off[nd.axis] = old;
     }
   }
 
