@@ -374,6 +374,14 @@ inline Vector3d eigvec_isolated(const Matrix3d& A, double ev) {
   return c12 / std::sqrt(d12);
 }
 
+// (big, small) scaled to unit length, for |big| >= |small|, big != 0: the ratio first, then
+// 1 / sqrt(1 + t^2), in Eberly's order (which Open3D follows: the normals must be its bits).
+inline void unit_pair(double& big, double& small) {
+  small /= big;
+  big = 1 / std::sqrt(1 + small * small);
+  small *= big;
+}
+
 // The unit eigenvector of the eigenvalue `ev` of A orthogonal to the eigenvector e (Eberly,
 // section 2.2): with (U, V) an orthonormal basis of e's orthogonal plane, the 2x2 problem
 // [U V]^T (A - ev I) [U V] x = 0, solved from its row of larger norm.
@@ -400,27 +408,17 @@ inline Vector3d eigvec_orthogonal(const Matrix3d& A, const Vector3d& e, double e
   // normalise the row of larger magnitude; its orthogonal direction in (U, V) is the answer
   if (a00 >= a11) {
     if (std::max(a00, a01) <= 0) return U;  // the 2x2 block is zero: any direction
-    if (a00 >= a01) {
-      m01 /= m00;
-      m00 = 1 / std::sqrt(1 + m01 * m01);
-      m01 *= m00;
-    } else {
-      m00 /= m01;
-      m01 = 1 / std::sqrt(1 + m00 * m00);
-      m00 *= m01;
-    }
+    if (a00 >= a01)
+      unit_pair(m00, m01);
+    else
+      unit_pair(m01, m00);
     return m01 * U - m00 * V;
   }
   if (std::max(a11, a01) <= 0) return U;
-  if (a11 >= a01) {
-    m01 /= m11;
-    m11 = 1 / std::sqrt(1 + m01 * m01);
-    m01 *= m11;
-  } else {
-    m11 /= m01;
-    m01 = 1 / std::sqrt(1 + m11 * m11);
-    m11 *= m01;
-  }
+  if (a11 >= a01)
+    unit_pair(m11, m01);
+  else
+    unit_pair(m01, m11);
   return m11 * U - m01 * V;
 }
 
