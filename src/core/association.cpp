@@ -19,6 +19,7 @@
 #include "associate.hpp"
 #include "kdtree.hpp"
 #include "matcher.hpp"
+#include "numpy.hpp"
 
 namespace nb = nanobind;
 
@@ -143,14 +144,7 @@ namespace {
 
 using CArray = nb::ndarray<const double, nb::c_contig, nb::device::cpu>;
 using CIndex = nb::ndarray<const std::int64_t, nb::c_contig, nb::device::cpu>;
-
-// A numpy array owning a heap vector (no copy).
-template <class T>
-nb::ndarray<nb::numpy, T> to_numpy(std::vector<T>&& v, std::initializer_list<std::size_t> shape) {
-  auto* heap = new std::vector<T>(std::move(v));
-  nb::capsule owner(heap, [](void* p) noexcept { delete static_cast<std::vector<T>*>(p); });
-  return nb::ndarray<nb::numpy, T>(heap->data(), shape.size(), shape.begin(), owner);
-}
+using regcore::to_numpy;
 
 // The row count of a (rows, d) array, or ValueError naming the argument.
 std::size_t rows_of(const CArray& a, const char* name, int d) {

@@ -26,6 +26,7 @@
 #include "kernels.hpp"
 #include "lie.hpp"
 #include "matcher.hpp"
+#include "numpy.hpp"
 #include "solve.hpp"
 
 namespace nb = nanobind;
@@ -274,13 +275,6 @@ LevelResult<D> run_level(const Matcher& matcher, const LevelInput& in, typename 
 
 using Array = nb::ndarray<const double, nb::c_contig, nb::device::cpu>;
 using OptArray = std::optional<Array>;
-
-template <class T>
-nb::ndarray<nb::numpy, T> to_numpy(std::vector<T>&& v, std::initializer_list<std::size_t> shape) {
-  auto* heap = new std::vector<T>(std::move(v));
-  nb::capsule owner(heap, [](void* p) noexcept { delete static_cast<std::vector<T>*>(p); });
-  return nb::ndarray<nb::numpy, T>(heap->data(), shape.size(), shape.begin(), owner);
-}
 
 void check_rows(const Array& a, std::size_t rows, std::size_t cols, const char* what, bool square) {
   const bool ok = square ? (a.ndim() == 3 && a.shape(0) == rows && a.shape(1) == cols && a.shape(2) == cols)

@@ -39,6 +39,7 @@
 #endif
 
 #include "kdtree.hpp"
+#include "numpy.hpp"
 
 namespace nb = nanobind;
 
@@ -647,13 +648,7 @@ namespace {
 
 using CArray = nb::ndarray<const double, nb::c_contig, nb::device::cpu>;
 using NpArray = nb::ndarray<nb::numpy, double>;
-
-template <class T>
-nb::ndarray<nb::numpy, T> to_numpy(std::vector<T>&& v, std::initializer_list<std::size_t> shape) {
-  auto* heap = new std::vector<T>(std::move(v));
-  nb::capsule owner(heap, [](void* p) noexcept { delete static_cast<std::vector<T>*>(p); });
-  return nb::ndarray<nb::numpy, T>(heap->data(), shape.size(), shape.begin(), owner);
-}
+using regcore::to_numpy;
 
 // The dimension of an (n, 2) / (n, 3) array (only 3 when three_d), or ValueError.
 int dim_of(const CArray& a, bool three_d = false) {
