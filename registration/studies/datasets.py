@@ -22,6 +22,20 @@ Kinds of pair datasets
     ``T_odo = T_world_laser(t1)^-1 @ T_world_laser(t2)`` is kept as an alternative nominal pose.
 ``simulated_pair``
     ``registration.simulate.lidar_pair(seed, beams, cols, motion)``: exact ground truth, for tests.
+``simulated_objects``
+    Turntable scans of random objects (``registration.simulate.objects``, like the Stanford scans):
+    ``objects`` (object seeds, or a count: ``seed``, ``seed + 1``, ...), ``views`` (``[azimuth,
+    elevation]`` in degrees; default ``DEFAULT_VIEWS``: eight 45 deg apart at elevation 0 and two at
+    +40 deg), ``pairs`` (``neighbours``: each view with the views within ``max_view_angle`` deg,
+    default 60, both directions; or ``all``), ``min_overlap`` (default 0.3: pairs below it are
+    left out; the overlap of ``scan_overlap``, on the noise-free scans), and the scanner's
+    ``distance``, ``spacing`` and ``noise`` (m). Ids ``obj7:a045e00->a000e00`` (source -> target).
+``simulated_rooms``
+    Depth frames or fused fragments in random furnished rooms (``registration.simulate.rooms``,
+    like 3DMatch): ``rooms`` (room seeds, or a count), ``pairs_per_room`` (default 4), ``sensor``
+    (``frame`` or ``fragment``), ``overlap`` (``[lo, hi]``, default ``[0.3, 0.6]``: each pair's
+    cameras are drawn until its overlap falls in it), ``width``, ``height``, ``n_frames`` and
+    ``fusion_voxel`` of the sensor. Ids ``room3:p2`` (the third pair of room 3).
 
 Common keys
 -----------
@@ -62,7 +76,7 @@ from ..types import Cloud, RegistrationError
 
 __all__ = ["PAIR_KINDS", "Pair", "bunny_conf_poses", "load_pair", "pair_ids", "prepare", "resolve_path"]
 
-PAIR_KINDS = ("pair", "bunny_conf", "relations", "simulated_pair")
+PAIR_KINDS = ("pair", "bunny_conf", "relations", "simulated_pair", "simulated_objects", "simulated_rooms")
 
 
 @dataclass(frozen=True, eq=False)
@@ -156,6 +170,80 @@ def _key(spec: dict) -> str:
     return json.dumps(spec, sort_keys=True, default=str)
 
 
+def _seeds(spec: dict, key: str) -> list[int]:
+    """The object or room seeds of a simulated dataset: a list, or a count from ``seed`` on."""
+    v, first = spec.get(key, 3), int(spec.get("seed", 0))
+    return [int(x) for x in v] if isinstance(v, list) else list(range(first, first + int(v)))
+
+
+def _object_views(spec: dict) -> list[tuple[float, float]]:
+    from ..simulate.objects import DEFAULT_VIEWS
+
+    return [(float(a), float(e)) for a, e in (spec.get("views") or DEFAULT_VIEWS)]
+
+
+def _scanner(spec: dict) -> dict:
+    return {"distance": float(spec.get("distance", 0.6)), "spacing": float(spec.get("spacing", 0.0005)),
+            "noise": float(spec.get("noise", 0.0001))}
+
+
+@functools.lru_cache(maxsize=4)
+def _object_scans(seed: int, views: tuple, scanner_json: str) -> list:
+    from ..simulate.objects import object_views
+
+    return object_views(seed, list(views), **json.loads(scanner_json))
+
+
+@functools.lru_cache(maxsize=8)
+def _object_pairs(spec_json: str) -> dict[str, tuple[int, int, int, float]]:
+    """``{pair id: (object seed, source view index, target view index, overlap)}`` of the pairs kept."""
+    from ..simulate.objects import scan_overlap, view_label, view_pairs
+
+    spec = json.loads(spec_json)
+    views, scanner = _object_views(spec), _scanner(spec)
+    pairs = view_pairs(views, spec.get("pairs", "neighbours"), float(spec.get("max_view_angle", 60.0)))
+    labels = [view_label(v) for v in views]
+    if len(set(labels)) != len(labels):
+        raise RegistrationError(f"dataset {spec.get('name')}: two views have the same label ({', '.join(labels)})")
+    out = {}
+    for seed in _seeds(spec, "objects"):
+        scans = _object_scans(seed, tuple(views), json.dumps(scanner, sort_keys=True))
+        for i, j in pairs:
+            T = lie.inverse(scans[j][2]) @ scans[i][2]
+            ov = scan_overlap(scans[i][1], scans[j][1], T, scanner["spacing"])
+            if ov >= float(spec.get("min_overlap", 0.3)):
+                out[f"obj{seed}:{labels[i]}->{labels[j]}"] = (seed, i, j, ov)
+    return out
+
+
+def _objects_pair(spec: dict, pair_id: str):
+    entry = _object_pairs(_key(spec)).get(pair_id)
+    if entry is None:
+        raise RegistrationError(f"dataset {spec.get('name')}: no pair {pair_id!r}")
+    seed, i, j, ov = entry
+    views, scanner = _object_views(spec), _scanner(spec)
+    scans = _object_scans(seed, tuple(views), json.dumps(scanner, sort_keys=True))
+    T = lie.inverse(scans[j][2]) @ scans[i][2]
+    meta = {"object": seed, "view_source": list(views[i]), "view_target": list(views[j]), "overlap": ov}
+    return Cloud(scans[i][0]), Cloud(scans[j][0]), T, None, meta
+
+
+def _rooms_pair(spec: dict, pair_id: str):
+    from ..simulate.rooms import draw_room_pair
+
+    room, _, index = pair_id.removeprefix("room").partition(":p")
+    if pair_id not in pair_ids(spec):
+        raise RegistrationError(f"dataset {spec.get('name')}: no pair {pair_id!r}")
+    lo, hi = (float(v) for v in spec.get("overlap", (0.3, 0.6)))
+    kw = {k: spec[k] for k in ("width", "height", "n_frames") if k in spec}
+    if "fusion_voxel" in spec:
+        kw["voxel"] = float(spec["fusion_voxel"])
+    pair = draw_room_pair(int(room), spec.get("sensor", "frame"), (lo, hi), index=int(index), **kw)
+    meta = {"room": int(room), "overlap": pair.overlap, "T_world_source": pair.T_world_source.tolist(),
+            "T_world_target": pair.T_world_target.tolist()}
+    return Cloud(pair.source), Cloud(pair.target), pair.T_target_source, None, meta
+
+
 def pair_ids(spec: dict) -> list[str]:
     """Identifiers of the pairs of a pair dataset, in their stable order."""
     kind = spec.get("kind", "pair")
@@ -163,6 +251,10 @@ def pair_ids(spec: dict) -> list[str]:
         return [f"{r.t1:.6f}-{r.t2:.6f}" for r in _relations(_key(spec))]
     if kind == "simulated_pair":
         return [f"sim{int(spec.get('seed', 0))}"]
+    if kind == "simulated_objects":
+        return list(_object_pairs(_key(spec)))
+    if kind == "simulated_rooms":
+        return [f"room{r}:p{k}" for r in _seeds(spec, "rooms") for k in range(int(spec.get("pairs_per_room", 4)))]
     if kind in PAIR_KINDS:
         return [_scan_name(resolve_path(spec, "source")) + "->" + _scan_name(resolve_path(spec, "target"))]
     raise RegistrationError(f"dataset {spec.get('name')}: unknown kind {kind!r} (one of {', '.join(PAIR_KINDS)})")
@@ -186,6 +278,10 @@ def _raw_pair(spec: dict, pair_id: str) -> tuple[Cloud, Cloud, np.ndarray, np.nd
             kw["motion"] = tuple(float(v) for v in spec["motion"])
         src, tgt, T = lidar_pair(seed=int(spec.get("seed", 0)), **kw)
         return Cloud(src), Cloud(tgt), T, None, {}
+    if kind == "simulated_objects":
+        return _objects_pair(spec, pair_id)
+    if kind == "simulated_rooms":
+        return _rooms_pair(spec, pair_id)
     if kind == "relations":
         _, by_ts = _log(str(resolve_path(spec, "log")))
         rel = next(r for r in _relations(_key(spec)) if f"{r.t1:.6f}-{r.t2:.6f}" == pair_id)

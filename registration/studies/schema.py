@@ -83,7 +83,9 @@ __all__ = [
     "RelationsDataset",
     "SequenceStudyFile",
     "SimulateSpec",
+    "SimulatedObjectsDataset",
     "SimulatedPairDataset",
+    "SimulatedRoomsDataset",
     "Study",
     "StudyError",
     "StudyFile",
@@ -285,12 +287,62 @@ class SimulatedPairDataset(_PairDataset):
                                        description="Twist (tx, ty, tz, rx, ry, rz) of the source scan.")
 
 
+View = Annotated[list[float], Field(min_length=2, max_length=2)]
+"""A view ``[azimuth_deg, elevation_deg]`` of a simulated object."""
+
+
+class SimulatedObjectsDataset(_PairDataset):
+    """``registration.simulate.objects``: turntable scans of random objects, exact ground truth."""
+
+    kind: Literal["simulated_objects"]
+    seed: int = Field(0, description="First object seed when objects is a count.")
+    objects: list[int] | Annotated[int, Field(ge=1)] = Field(
+        3, description="Object seeds, or how many (seeds seed, seed + 1, ...).")
+    views: list[View] | None = Field(
+        None, min_length=2, description="[azimuth, elevation] of each scan (degrees; default: eight views 45 deg "
+                                        "apart at elevation 0 and two at +40 deg).")
+    pairs: Literal["neighbours", "all"] = Field(
+        "neighbours", description="Each view with the views within max_view_angle (both directions), or all.")
+    max_view_angle: float = Field(60.0, gt=0, le=180, description="Neighbour views (degrees).")
+    min_overlap: float = Field(0.3, ge=0, le=1, description="Pairs with a smaller overlap are left out.")
+    distance: float = Field(0.6, gt=0, description="Scanner to object centre (m).")
+    spacing: float = Field(0.0005, gt=0, description="Point spacing on the object (m).")
+    noise: float = Field(0.0001, ge=0, description="Range noise (m).")
+
+
+class SimulatedRoomsDataset(_PairDataset):
+    """``registration.simulate.rooms``: depth frames or fragments in random furnished rooms, exact truth."""
+
+    kind: Literal["simulated_rooms"]
+    seed: int = Field(0, description="First room seed when rooms is a count.")
+    rooms: list[int] | Annotated[int, Field(ge=1)] = Field(
+        3, description="Room seeds, or how many (seeds seed, seed + 1, ...).")
+    pairs_per_room: int = Field(4, ge=1)
+    sensor: Literal["frame", "fragment"] = Field("frame", description="Single depth frames or fused fragments.")
+    overlap: list[Annotated[float, Field(ge=0, le=1)]] = Field(
+        [0.3, 0.6], min_length=2, max_length=2, description="[lo, hi]: the accepted overlap of a pair.")
+    width: int = Field(160, ge=8, description="Depth image width (pixels).")
+    height: int = Field(120, ge=6, description="Depth image height (pixels).")
+    n_frames: int = Field(10, ge=1, description="Frames per fragment.")
+    fusion_voxel: float = Field(0.01, gt=0, description="Voxel of a fragment's fusion (m).")
+
+    @field_validator("overlap")
+    @classmethod
+    def _ordered(cls, v: list[float]) -> list[float]:
+        if v[0] > v[1]:
+            raise PydanticCustomError("overlap_range", "overlap is [lo, hi] with lo <= hi, not {value}",
+                                      {"value": v})
+        return v
+
+
 PAIR_DATASETS: dict[str, type[BaseModel]] = {
     "pair": PairFilesDataset, "bunny_conf": BunnyConfDataset, "relations": RelationsDataset,
-    "simulated_pair": SimulatedPairDataset,
+    "simulated_pair": SimulatedPairDataset, "simulated_objects": SimulatedObjectsDataset,
+    "simulated_rooms": SimulatedRoomsDataset,
 }
 PairDataset = Annotated[
-    PairFilesDataset | BunnyConfDataset | RelationsDataset | SimulatedPairDataset,
+    PairFilesDataset | BunnyConfDataset | RelationsDataset | SimulatedPairDataset | SimulatedObjectsDataset
+    | SimulatedRoomsDataset,
     _by_kind(PAIR_DATASETS, "pair", "a pairs study"),
 ]
 
