@@ -25,7 +25,7 @@ find_package(OpenMP)
 
 # The parts of the module, one source file each (src/core/<part>.cpp, which binds its functions
 # in bind_<part>). A developer's build may compile some of them only: -DCORE_PARTS="association".
-set(CORE_PARTS "association;loop;prepare;projective" CACHE STRING "the parts of _core to build")
+set(CORE_PARTS "association;loop;prepare;projective;scene" CACHE STRING "the parts of _core to build")
 set(core_sources src/core/module.cpp)
 set(core_defs "")
 foreach(part IN LISTS CORE_PARTS)

@@ -212,31 +212,4 @@ def _inputs(source: np.ndarray | Cloud, target: np.ndarray | Cloud, variant: str
         variant = choice.variant
         overrides = {**choice.overrides, **overrides}
     cfg = resolve_config(variant=variant, config=config, dim=src.dim, **overrides)
-    return src, tgt, scene_tolerances(cfg, tgt)
-
-
-SCENE_TOLERANCE_FRACTION = 1.0 / 500.0
-"""Largest step tolerance relative to the target's RMS radius (see :func:`scene_tolerances`)."""
-
-
-def scene_tolerances(cfg: ICPConfig, target: Cloud) -> ICPConfig:
-    """``cfg`` with its translation tolerance capped at :data:`SCENE_TOLERANCE_FRACTION` of the
-    target's RMS radius about its centroid.
-
-    ``translation_tolerance`` is in metres (1e-4 by default): on a cloud in millimetres or a
-    nanometre-scale scan, a whole ICP step is below it and the loop would stop at the initial
-    guess and call that converged. Scenes with an RMS radius above 0.05 m keep the configured
-    value unchanged. The radius is measured on an even stride of the target's valid points.
-    """
-    p = target.points
-    p = p[:: max(1, len(p) // 4096)]  # an even stride of at most ~8k points: the radius is a scale, not a fit
-    with np.errstate(all="ignore"):
-        good = np.isfinite(p).all(axis=1) & p.any(axis=1)  # without NaN rows and (0, 0, 0) "no returns"
-        q = p[good]
-        if len(q) < 2:
-            return cfg
-        radius = float(np.sqrt(np.mean(np.sum((q - q.mean(axis=0)) ** 2, axis=1))))
-    cap = radius * SCENE_TOLERANCE_FRACTION
-    if not np.isfinite(cap) or cap <= 0.0 or cfg.translation_tolerance <= cap:
-        return cfg
-    return cfg.model_copy(update={"translation_tolerance": cap})
+    return src, tgt, cfg

@@ -281,8 +281,9 @@ def align(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", metavar="", help="Print nothing but errors (with --json: "
                                         "the JSON only); use the exit code.")] = False,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", metavar="", help="Also print, on stderr, what was "
-                                          "parsed: the initial guess (m, deg) and where it came from, the "
-                                          "variant, backend and tolerances.")] = False,
+                                          "parsed (the initial guess in m and deg and where it came from, the "
+                                          "variant, backend and tolerances) and, after the run, both clouds' "
+                                          "scene profiles and every length derived from them.")] = False,
     rerun: Annotated[Path | None, typer.Option(metavar="FILE.rrd", help="Save a Rerun recording (.rrd) of every "
                                                "iteration.")] = None,
     rerun_spawn: Annotated[bool, typer.Option("--rerun-spawn", metavar="", help="Open the Rerun viewer live "
@@ -322,6 +323,9 @@ def align(
     if not quiet:  # only once the run has gone through: an error stays a single line
         for w in (*warnings, *([] if as_json else notes)):
             typer.echo(w, err=True)
+        if verbose and result.scene is not None:
+            for line in result.scene.describe():
+                typer.echo(line, err=True)
     payload = _payload(result, cfg, T0, choice)
     if init_note is not None:
         payload["init_source"] = init_note
@@ -440,9 +444,12 @@ def _describe_inputs(cfg, T0, init, init_note, is_global, window) -> None:
     typer.echo(f"initial guess: {where}", err=True)
     if window is not None:
         typer.echo(f"search window: +-{window[0]:g} m, +-{window[1]:g} deg about the guess", err=True)
+    gate = cfg.max_correspondence_distance
+    tol = cfg.translation_tolerance
     typer.echo(f"variant: {cfg.variant}   backend: {cfg.backend}   kernel: {cfg.kernel}   "
-               f"voxel: {cfg.voxel_size}   max distance: {cfg.max_correspondence_distance} m   "
-               f"tolerances: {cfg.translation_tolerance:g} m, {cfg.rotation_tolerance:g} rad", err=True)
+               f"voxel: {cfg.voxel_size}   max distance: {gate if isinstance(gate, str) else f'{gate} m'}   "
+               f"tolerances: {'auto' if tol is None else f'{tol:g} m'}, {cfg.rotation_tolerance:g} rad "
+               "(auto: from the scene, printed after the run)", err=True)
 
 
 def _parse_search(spec: str | None, is_global: bool) -> tuple[float, float] | None:

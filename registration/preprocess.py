@@ -32,6 +32,7 @@ class FeatureOptions(Protocol):
 
     normals: Literal["auto", "scan", "pca"]
     normal_k: int | None
+    normal_max_gap: float | None
     min_linearity: float
     threads: int | None
 
@@ -60,9 +61,10 @@ def neighbours(cfg: FeatureOptions, dim: int, voxelised: bool) -> int:
     (not voxel-downsampled) 3D cloud.
 
     Raw 3D scans need more: on a spinning LiDAR at full resolution the 7 nearest neighbours of a
-    point lie on its own scan ring (a line), whose PCA normal is arbitrary. After voxel
-    downsampling 7 neighbours are better: 15 span so large an area that normals blur.
-    (docs/measurements.md, "Preparation", has the measurements behind both numbers.)
+    point lie on its own scan ring (a line), whose PCA normal is arbitrary (the scene profile's
+    ``line_share`` measures it: 86 % of the LiDAR pair's). After voxel downsampling 7 neighbours
+    are better: 15 span so large an area that normals blur. (docs/measurements.md, "Preparation",
+    has the measurements behind both numbers.)
     """
     if cfg.normal_k is not None:
         return cfg.normal_k
@@ -79,22 +81,22 @@ def features(cloud: Cloud, needs: FeatureNeeds, cfg: FeatureOptions) -> Cloud:
     """
     changes = {}
     quality: np.ndarray | None = None
+    k = neighbours(cfg, cloud.dim, needs.voxelised)
     if needs.normals and cloud.normals is None:
         use_scan = cfg.normals == "scan" or (cfg.normals == "auto" and cloud.ordered and cloud.dim == 2)
         if use_scan:
             if not cloud.ordered:
                 raise RegistrationError("normals='scan' needs an ordered scan; use normals='pca'")
-            normals, quality = scan_normals(cloud)
+            normals, quality = scan_normals(cloud, cfg.normal_max_gap)
         elif cloud.dim == 3 and cfg.min_linearity == 0.0:
-            normals, quality = o3d_normals(cloud.points, neighbours(cfg, 3, needs.voxelised), cfg.threads), None
+            normals, quality = o3d_normals(cloud.points, k, cfg.threads), None
         else:
-            normals, quality = pca_normals(cloud.points, neighbours(cfg, cloud.dim, needs.voxelised), cfg.threads)
+            normals, quality = pca_normals(cloud.points, k, cfg.threads)
         changes["normals"] = normals
         if cfg.min_linearity > 0.0 and quality is not None:
             cloud = cloud.with_(**changes).select(quality >= cfg.min_linearity)
             changes = {}
     if needs.covariances and cloud.covariances is None:
-        k = neighbours(cfg, cloud.dim, needs.voxelised)
         if cloud.dim == 3 and quality is None and "normals" in changes:
             # the normals just estimated are o3d_gicp_covariances' own (same points, same k)
             changes["covariances"] = plane_covariances(changes["normals"])
@@ -251,12 +253,20 @@ def pca_normals(points: np.ndarray, k: int, threads: int | None = None) -> tuple
     return normals, np.clip(linearity, 0.0, 1.0)
 
 
-def scan_normals(cloud: Cloud, max_gap: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
+def scan_normals(cloud: Cloud, max_gap: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Normals of an ordered 2D scan from its neighbouring beams (normals of the scan's polyline).
 
     The tangent at point i is ``p[i+1] - p[i-1]`` over consecutive returns. Where a neighbour is
     farther than ``max_gap`` (a depth jump, an occlusion edge) the one-sided difference is used,
     and where both are, the point gets weight 0 in ``linearity``.
+
+    Parameters
+    ----------
+    cloud : Cloud
+        An ordered 2D scan.
+    max_gap : float, optional
+        The largest distance (m) between consecutive returns of one surface; default the 90th
+        percentile (nearest rank below) of the scan's own consecutive distances.
 
     Returns
     -------
@@ -272,6 +282,9 @@ def scan_normals(cloud: Cloud, max_gap: float = 0.3) -> tuple[np.ndarray, np.nda
     nxt = np.vstack([p[1:], p[-1:]])
     d_prev = np.linalg.norm(p - prev, axis=1)
     d_next = np.linalg.norm(nxt - p, axis=1)
+    if max_gap is None:  # the 90th percentile (nearest rank below) of the consecutive distances
+        gaps = d_next[:-1]
+        max_gap = float(np.partition(gaps, int(0.9 * (gaps.size - 1)))[int(0.9 * (gaps.size - 1))])
     ok_prev = (d_prev > 0) & (d_prev <= max_gap)
     ok_next = (d_next > 0) & (d_next <= max_gap)
     a = np.where(ok_prev[:, None], prev, p)

@@ -516,10 +516,18 @@ class Diagnostics:
         Pass/fail against the configured quality gates and verification signals, and why (one
         reason per failed gate or signal).
     resolution : float
-        The scene's length scale (m) that the verification's lengths are multiples of: the finest
-        level's voxel size, or the target's median point spacing when it is not voxelised.
+        The scene's length scale (m) that the verification's lengths are multiples of, at the
+        target's median range: the largest of the finest level's voxel size, the target's
+        90th-percentile point spacing and twice its measured noise
+        (``quality.diagnostics.resolution_model``; for a single-viewpoint target each point's own
+        resolution grows with its range, as the target's spacing does).
     verification : tuple of Check
         The verification signals measured at the pose (``ICPConfig.verify``), skipped ones included.
+    scene : SceneReport or None
+        Both clouds' scene profiles (spacing, extent, noise, how spacing grows with range, whether
+        the frame's origin is a plausible sensor origin, ordering; each in its own frame) and every
+        length the run derived from them, with the rule that gave it
+        (``registration.scene.distances``). None only for a Diagnostics built by hand.
     n_source, n_target : int
         Points of the finest level, on which the diagnostics are computed (after dropping
         invalid points, cropping, outlier removal and voxel downsampling).
@@ -543,6 +551,7 @@ class Diagnostics:
     n_target: int
     resolution: float = float("nan")
     verification: tuple[Check, ...] = ()
+    scene: Any = None
 
     def __post_init__(self) -> None:
         for name in _ARRAY_FIELDS:
@@ -587,7 +596,7 @@ class Diagnostics:
                 v = {"passed": v.passed, "reasons": list(v.reasons)}
             elif name == "verification":
                 v = [dict(c.__dict__) for c in v]
-            elif name == "global_alignment":
+            elif name in ("global_alignment", "scene"):
                 v = None if v is None else v.to_dict()
             out[name] = conv(v)
         return out

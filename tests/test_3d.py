@@ -84,7 +84,7 @@ def test_voxel_pyramid_converges_where_a_single_level_does_not(lidar):
     em, rm = pose_errors(multi.T_target_source, T_gt)
     assert es > 0.05 or rs > 0.5, (es, rs)
     assert em < 0.05 and rm < 0.5, (em, rm)
-    assert {h.level for h in multi.history} == {0, 1, 2}
+    assert len({h.level for h in multi.history}) >= 3  # the scene-derived pyramid
 
 
 def test_bunny_pcl_robust_config(data_dir):

@@ -134,7 +134,7 @@ def test_kernels_are_ours(corner, kernel):
     the two stop on different criteria. (A 0.3 m gate: the radius search at 1 m takes 3x longer.)"""
     src, tgt, _ = corner
     kw = dict(variant="point_to_plane", kernel=kernel, kernel_scale=0.002, max_iterations=100, normal_k=7,
-              max_correspondence_distance=0.3, **TIGHT)
+              max_correspondence_distance=0.3, voxel_size=None, **TIGHT)
     et, er = pose_errors(reg.align(src, tgt, backend="open3d_tensor", **kw).T_target_source,
                          reg.align(src, tgt, backend="native", **kw).T_target_source)
     assert et < 1e-5 and er < 1e-5, (kernel, et, er)
@@ -163,7 +163,7 @@ def _run(src, tgt, levels, T0, **overrides):
     icp = ICP(resolve_config(variant="point_to_plane", backend="open3d_tensor", **overrides))
     pair = icp.prepare(Cloud(src), Cloud(tgt))
     pyramid = pair.pyramid.with_levels(levels)
-    return BACKENDS.get("open3d_tensor").run(pyramid, T0, icp.context(pair.frame)), pyramid
+    return BACKENDS.get("open3d_tensor").run(pyramid, T0, icp.context(pair)), pyramid
 
 
 def test_pairs_are_ours_at_the_final_pose(corner):
@@ -207,7 +207,7 @@ def test_nan_gives_back_the_input_pose(corner, monkeypatch):
 
 def test_iteration_cap_is_not_convergence(corner):
     src, tgt, _ = corner
-    r = reg.align(src, tgt, variant="point_to_plane", backend="open3d_tensor", max_iterations=1)
+    r = reg.align(src, tgt, variant="point_to_plane", backend="open3d_tensor", max_iterations=1, voxel_size=None)
     assert not r.converged and r.stop_reason == "max_iterations" and r.iterations == 1
 
 

@@ -12,7 +12,7 @@ import registration as reg
 from registration import lie
 from registration.backends import BACKENDS as BACKENDS_REG
 from registration.backends import open3d_backend
-from registration.backends.base import LevelClouds
+from registration.backends.base import LevelClouds, RunContext
 from registration.config import resolve_config
 from registration.icp.loop import ICP
 from registration.icp.multiscale import Level
@@ -155,7 +155,8 @@ def test_gicp_reaches_our_pose(corner, backend):
 def test_open3d_kernels_are_ours(corner, kernel):
     """With a fixed scale, Open3D's kernel reaches our IRLS fixed point (checks GMLoss(k = c^2))."""
     src, tgt, _ = corner
-    kw = dict(variant="point_to_plane", kernel=kernel, kernel_scale=0.002, max_iterations=100, normal_k=7, **TIGHT)
+    kw = dict(variant="point_to_plane", kernel=kernel, kernel_scale=0.002, max_iterations=100, normal_k=7,
+              voxel_size=None, **TIGHT)
     et, er = pose_errors(reg.align(src, tgt, backend="open3d", **kw).T_target_source,
                          reg.align(src, tgt, backend="native", **kw).T_target_source)
     assert et < 1e-5 and er < 1e-5, (kernel, et, er)
@@ -180,7 +181,7 @@ def _level_inputs(src, tgt, variant, **overrides):
     """The prepared, centred finest level a backend's run_level receives, and its run context."""
     icp = ICP(resolve_config(variant=variant, backend="native", **overrides))
     pair = icp.prepare(Cloud(src), Cloud(tgt))
-    return pair.pyramid.finest(), icp.context(pair.frame)
+    return pair.pyramid.finest(), icp.context(pair)
 
 
 def test_open3d_pairs_are_at_the_final_pose(corner):
@@ -199,7 +200,7 @@ def test_open3d_pairs_are_at_the_final_pose(corner):
 def test_iteration_cap_is_not_convergence(corner):
     src, tgt, _ = corner
     for backend in ("open3d", "small_gicp"):
-        r = reg.align(src, tgt, variant="gicp", backend=backend, max_iterations=1)
+        r = reg.align(src, tgt, variant="gicp", backend=backend, max_iterations=1, voxel_size=None)
         assert not r.converged, backend
         assert r.stop_reason == ("backend" if backend == "open3d" else "max_iterations")
         assert r.iterations == (-1 if backend == "open3d" else 1)
@@ -231,7 +232,10 @@ def test_open3d_gicp_nan_gives_back_the_input_pose(plane):
     t = Cloud(tgt - tgt.mean(axis=0), covariances=Ct)
     T0 = lie.exp(np.array([0.01, 0.0, 0.0, 0.0, 0.0, 0.001]))
     lc = LevelClouds(0, Level(1, None, 1.0, 30), s, t)
-    out = BACKENDS_REG.get("open3d").run_level(lc, T0, icp.context(CentredFrame(np.zeros(3), np.zeros(3))), 0)
+    ctx = RunContext(icp.cfg.model_copy(update={"max_correspondence_distance": 1.0, "voxel_size": None,
+                                                "translation_tolerance": 1e-4}),
+                     icp.solver, CentredFrame(np.zeros(3), np.zeros(3)))
+    out = BACKENDS_REG.get("open3d").run_level(lc, T0, ctx, 0)
     assert out.stop_reason == "backend_nan" and out.pairs is None and out.iterations == -1
     assert np.all(np.isfinite(out.T)) and np.array_equal(out.T, T0)
 

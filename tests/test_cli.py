@@ -158,7 +158,11 @@ def test_flags_win_over_yaml_which_wins_over_defaults(tmp_path):
     cfg = json.loads(p.stdout)["config"]
     assert cfg["max_iterations"] == 33  # from the YAML
     assert cfg["max_correspondence_distance"] == 0.7  # the flag wins
-    assert cfg["translation_tolerance"] == 1e-4  # the schema default
+    assert cfg["translation_tolerance"] is None  # the schema default: from the scene
+    settings = {s["name"]: s for s in json.loads(p.stdout)["scene"]["settings"]}
+    assert settings["max_correspondence_distance"] == {"name": "max_correspondence_distance", "value": 0.7,
+                                                       "rule": "", "given": True}
+    assert settings["translation_tolerance"]["value"] > 0 and not settings["translation_tolerance"]["given"]
 
 
 @pytest.mark.slow
@@ -250,7 +254,8 @@ def test_intel_turn_in_place_exits_4_naming_free_space():
     assert "free space" in p.stdout and "through walls" in p.stdout
     assert "verification: free_space" in p.stdout
     off = run("align", f"{log}#1", f"{log}#0", "--verify", "off", "--init", "0,0,0")
-    assert off.returncode == 0 and "verification:" not in off.stdout  # the gates alone passed it before
+    # the gates alone passed it before the scale-aware defaults; they now fail it as degenerate
+    assert off.returncode in (0, 4) and "verification:" not in off.stdout and "free space" not in off.stdout
     odo = run("align", f"{log}#1", f"{log}#0", "--json")
     assert odo.returncode == 0, odo.stderr
     doc = json.loads(odo.stdout)

@@ -67,7 +67,7 @@ def sim3d():
 
 
 def _is_3d(cfg) -> bool:
-    return cfg.variant == "point_to_plane" or cfg.voxel_size is not None or cfg.backend != "native"
+    return cfg.variant != "point_to_line"  # every 2D preset is point-to-line; lengths now come from the scene
 
 
 @pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])

@@ -7,7 +7,8 @@
 * exact ties go to the smallest target index (cKDTree and small_gicp leave them undefined, so the
   other comparisons use tie-free random data);
 * ``_core.associate`` equals the numpy ``associate`` (``sel`` / ``tidx`` exactly, ``src_t`` to 1e-12)
-  for every combination of normal gate, mutual check and trimming, on random and on real data.
+  for every combination of normal gate, mutual check and trimming (a fixed ratio and the automatic one,
+  ``weighting.trimming.auto_ratio``), on random and on real data.
 """
 
 from __future__ import annotations
@@ -188,28 +189,32 @@ def _real_pair(dim: int):
     return clouds[0], clouds[1], T
 
 
-def _check_associate(src: Cloud, tgt: Cloud, T: np.ndarray, dmax: float, monkeypatch) -> None:
+def _check_associate(src: Cloud, tgt: Cloud, T: np.ndarray, dmax: float, monkeypatch) -> list[float]:
     with monkeypatch.context() as mp:  # the numpy reference: cKDTree / small_gicp
         mp.setenv(compiled.PURE_ENV, "1")
         ref_matcher = KDTreeMatcher(tgt.points)
     assert ref_matcher.core is None
     tree = core.KdTree(tgt.points)
-    for gate, mutual, trim in itertools.product([None, 30.0], [False, True], [1.0, 0.7]):
+    kept: list[float] = []  # the automatic trimming's shares
+    for gate, mutual, trim in itertools.product([None, 30.0], [False, True], [1.0, 0.7, "auto"]):
         cfg = SimpleNamespace(normal_gate_deg=gate, mutual=mutual, trim_ratio=trim)
         src_t, sel, tidx = associate(ref_matcher, src, tgt, T, dmax, cfg)
-        if trim < 1.0:  # numpy's argpartition breaks ties at the cut arbitrarily: the data must have none
+        if trim != 1.0:  # numpy's argpartition breaks ties at the cut arbitrarily: the data must have none
             d, _ = ref_matcher.match(src_t, dmax)
             gated = associate(ref_matcher, src, tgt, T, dmax, SimpleNamespace(**{**vars(cfg), "trim_ratio": 1.0}))[1]
             cut = np.sort(d[gated])[len(sel) - 1: len(sel) + 1]
-            assert cut[0] < cut[1], "a tie at the trimming cut: choose other data or another ratio"
+            assert len(cut) < 2 or cut[0] < cut[1], "a tie at the trimming cut: choose other data or another ratio"
+            if trim == "auto":
+                kept.append(len(sel) / max(gated.size, 1))
         gmin = None if gate is None else float(np.cos(np.deg2rad(gate)) - 1e-12)
         for threads in (1, 2):
             c_t, c_sel, c_tidx = core.associate(tree, src.points, src.normals, tgt.points, tgt.normals, T, dmax,
-                                                gmin, mutual, trim, threads)
+                                                gmin, mutual, -1.0 if trim == "auto" else trim, threads)
             np.testing.assert_allclose(c_t, src_t, rtol=0, atol=1e-12)
             np.testing.assert_array_equal(c_sel, sel, err_msg=f"gate={gate} mutual={mutual} trim={trim}")
             np.testing.assert_array_equal(c_tidx, tidx)
         assert len(sel) > 3
+    return kept
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -222,4 +227,5 @@ def test_associate_equals_numpy_on_random_data(dim, monkeypatch):
 @pytest.mark.parametrize("dim", [2, 3])
 def test_associate_equals_numpy_on_real_data(dim, monkeypatch):
     src, tgt, T = _real_pair(dim)
-    _check_associate(src, tgt, T, 1.0 if dim == 3 else 0.5, monkeypatch)
+    kept = _check_associate(src, tgt, T, 1.0 if dim == 3 else 0.5, monkeypatch)
+    assert min(kept) < 1.0  # the automatic ratio does cut on real data: the comparison covers its cut

@@ -51,8 +51,9 @@ def test_result_is_frozen_and_complete():
     assert np.all(np.diff(r.eigenvalues) >= 0)
     assert r.iterations == len(r.history)
     assert 0.99 <= r.fitness <= 1.0
-    assert r.n_inliers == r.n_source
+    assert r.n_inliers >= 0.99 * r.n_source  # trim_ratio auto may drop a corner's pairs
     assert r.quality.passed and r.ok
+    assert r.scene is not None and r.scene.setting("max_correspondence_distance").value > 0
     d = r.to_dict()
     assert d["stop_reason"] == r.stop_reason and len(d["history"]) == r.iterations
     et, er = pose_errors(r.T_target_source, T)

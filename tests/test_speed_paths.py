@@ -139,8 +139,10 @@ def test_small_gicp_system_equals_our_search_based_diagnostics(lidar, variant, m
     (Point-to-point is not here: it reads the scene's constraint from the target normals, which
     small_gicp's system does not carry, so its diagnostics always search.)"""
     src, tgt, _ = lidar
+    # small_gicp's system is the last linearisation, a step before the final pose: a 0.1 mm step
+    # tolerance (not the scene's s / 100, 1.7 mm here) keeps that step below the comparison's tolerance
     kw = dict(variant=variant, backend="small_gicp", voxel_size=0.25, kernel="none", trim_ratio=1.0,
-              max_correspondence_distance=1.0)
+              max_correspondence_distance=1.0, translation_tolerance=1e-4)
     fast = reg.align(src, tgt, **kw)
     assert fast.stop_reason == "step_size"
     monkeypatch.setattr(small_gicp_backend, "our_system", lambda *a: None)

@@ -243,7 +243,8 @@ _DATASET = "datasets: [{name: d, kind: simulated_pair}]\n"
     ("name: x\n" + _METHOD + "datasets: [{name: d, kind: simulated_pair}, {name: e, kind: simulated_pair, "
      "voxel_size: fine}]\n", "datasets.1.voxel_size: Input should be a valid number"),
     ("name: x\n" + _METHOD + "datasets: [{name: d, kind: nope}]\n",
-     "datasets.0.kind: unknown kind 'nope' for a pairs study (allowed: pair, bunny_conf, relations, simulated_pair, simulated_objects, simulated_rooms)"),
+     "datasets.0.kind: unknown kind 'nope' for a pairs study (allowed: pair, bunny_conf, relations, "
+     "simulated_pair, simulated_objects, simulated_rooms)"),
     ("name: x\n" + _METHOD + "datasets: [{name: d, kind: carmen, log: a.clf}]\n", "datasets.0.kind: unknown kind"),
     ("name: x\nkind: sequence\n" + _METHOD + "datasets: [{name: d, kind: carmen, log: a.clf, start: -1}]\n",
      "datasets.0.start: Input should be greater than or equal to 0"),

@@ -143,13 +143,16 @@ def test_swap_catches_a_one_sided_minimum(room):
 
 
 def test_restarts_take_a_better_alignment_and_say_so(room):
-    """From a guess 70 deg off, ICP converges to a wrong minimum (rejected); a restart finds the right one."""
+    """From a guess 70 deg off that the user calls good to 10 deg (``init_uncertainty``), ICP ends at
+    a wrong pose (rejected); a restart finds the right one. (With the default 30 deg uncertainty
+    the pyramid finds it from 70 deg; from 80-100 deg the restarts reach only the room's 180 deg
+    flip, which is taken and rejected.)"""
     src, tgt, T = room
     init = lie.exp_se2([0.0, 0.0, np.radians(70.0)]) @ T
-    plain = reg.align(src, tgt, init=init, variant="point_to_line")
+    kw = dict(init=init, variant="point_to_line", init_uncertainty=[None, 10.0])
+    plain = reg.align(src, tgt, **kw)
     assert not plain.ok  # not converged within the cap, or converged and rejected
-    res = reg.align(src, tgt, init=init, variant="point_to_line",
-                    verify={"mode": "thorough", "restarts": 8, "restart_rotation_deg": 30.0})
+    res = reg.align(src, tgt, **kw, verify={"mode": "thorough", "restarts": 8, "restart_rotation_deg": 30.0})
     assert res.extras.get("taken_from_restart") is True
     assert "was taken" in res.check("restarts").detail
     assert res.check("swap").passed is True  # measured again at the pose taken, not skipped

@@ -157,7 +157,7 @@ def test_rerun_2d_recording_reads_back(tmp_path):
 def test_rerun_3d_recording_with_centroids_from_on_level(tmp_path, data_dir):
     d = data_dir / "lidar-pair"
     src, tgt = load_cloud(d / "source.ply"), load_cloud(d / "target.ply")
-    cfg = resolve_config(config="point_to_plane")
+    cfg = resolve_config(config="point_to_plane", voxel_size=[1.0, 0.5, 0.25])
     frame = ICP(cfg).prepare(src, tgt).frame
     cs, ct = frame.source_centroid, frame.target_centroid
     path = tmp_path / "run3d.rrd"

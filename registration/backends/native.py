@@ -84,7 +84,10 @@ class NativeBackend(LevelBackend):
             converged step (``pairs``) or the matcher (for the diagnostics' search).
         """
         cfg = ctx.cfg
-        matcher = make_matcher(cfg.correspondence, lc.target, cfg.projective_window, ctx.frame.sensor_origin, cfg)
+        if cfg.correspondence == "kdtree" and lc.target_tree is not None:
+            matcher: Matcher = lc.target_tree  # preparation's tree of these very points
+        else:
+            matcher = make_matcher(cfg.correspondence, lc.target, cfg.projective_window, ctx.frame.sensor_origin, cfg)
         floor_start, floor_end = kernel_scale_floor(cfg, lc.level.voxel_size)
         if lc.index > 0:  # later levels start near the solution: no annealing (see kernel_scale_floor)
             floor_start = floor_end
@@ -119,8 +122,9 @@ class NativeBackend(LevelBackend):
             variant=solver.name, kernel=cfg.kernel, kernel_scale=cfg.kernel_scale,
             floor_start=float(floors[0]), floor_end=float(floors[1]), max_iterations=int(level.max_iterations),
             max_correspondence_distance=None if dmax is None else float(dmax), normal_gate_min=gate_min,
-            mutual=bool(cfg.mutual), trim_ratio=float(cfg.trim_ratio), degeneracy_threshold=thr,
-            translation_tolerance=float(cfg.translation_tolerance), rotation_tolerance=float(cfg.rotation_tolerance),
+            mutual=bool(cfg.mutual), trim_ratio=-1.0 if cfg.trim_ratio == "auto" else float(cfg.trim_ratio),
+            degeneracy_threshold=thr,
+            translation_tolerance=criteria.translation_tolerance(cfg), rotation_tolerance=float(cfg.rotation_tolerance),
             cost_tolerance=float(cfg.cost_tolerance), threads=compiled.threads_arg(cfg.threads), level=li,
             first_iteration=first_iteration, progress=ctx.progress, **terms,
         )

@@ -175,9 +175,9 @@ class Open3DBackend(LevelBackend):
     dims = (3,)
     variants = ("point_to_point", "point_to_plane", "gicp")
     recommended = {
-        "point_to_point": {"kernel": "none", "max_correspondence_distance": 0.5},
-        "point_to_plane": {"kernel": "huber", "max_correspondence_distance": 1.0},
-        "gicp": {"kernel": "none", "max_correspondence_distance": 1.0},
+        "point_to_point": {"kernel": "none"},
+        "point_to_plane": {"kernel": "huber"},
+        "gicp": {"kernel": "none"},
     }
 
     def check(self, cfg: ICPConfig, dim: int) -> None:

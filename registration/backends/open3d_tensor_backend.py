@@ -221,8 +221,8 @@ class Open3DTensorBackend(BackendBase):
     # multi_scale_icp keeps one kernel for the whole pyramid: its MAD scale is estimated once, at the
     # initial pose, and capped at finest voxel / 5 (module docstring; docs/measurements.md)
     recommended = {
-        "point_to_point": {"kernel": "none", "max_correspondence_distance": 0.5},
-        "point_to_plane": {"kernel": "huber", "max_correspondence_distance": 1.0},
+        "point_to_point": {"kernel": "none"},
+        "point_to_plane": {"kernel": "huber"},
     }
 
     def check(self, cfg: ICPConfig, dim: int) -> None:

@@ -137,11 +137,13 @@ class SmallGICPBackend(LevelBackend):
     order = 3
     dims = (3,)
     variants = tuple(_TYPES)
-    # small_gicp has no robust kernel, so the gate is its only outlier rejection (docs/measurements.md)
+    # small_gicp has no robust kernel, so the gate is its only outlier rejection (docs/measurements.md):
+    # point-to-plane gets 2 voxels (at 0.25 m voxels with a 1 m gate it ended at the least-squares
+    # optimum, 1.9 cm / 0.91 deg off the LiDAR pair's reference; with 0.5 m, 1.5 cm / 0.25 deg)
     recommended = {
-        "point_to_point": {"kernel": "none", "max_correspondence_distance": 0.5},
-        "point_to_plane": {"kernel": "none", "max_correspondence_distance": 0.5},
-        "gicp": {"kernel": "none", "max_correspondence_distance": 1.0},
+        "point_to_point": {"kernel": "none"},
+        "point_to_plane": {"kernel": "none", "gate_voxels": 2.0},
+        "gicp": {"kernel": "none"},
     }
 
     def check(self, cfg: ICPConfig, dim: int) -> None:
@@ -159,8 +161,8 @@ class SmallGICPBackend(LevelBackend):
         """
         if cloud.dim != 3 or cfg.min_linearity > 0.0:
             return PreparedCloud(features(cloud, needs, cfg))
-        handle = _objects(cloud.points, cfg, neighbours(cfg, 3, needs.voxelised), needs.normals, needs.covariances,
-                          role == "target")
+        k = neighbours(cfg, 3, needs.voxelised)
+        handle = _objects(cloud.points, cfg, k, needs.normals, needs.covariances, role == "target")
         changes = {}
         if needs.normals or needs.covariances:
             normals = handle["pc"].normals()[:, :3]
@@ -196,7 +198,7 @@ class SmallGICPBackend(LevelBackend):
             num_threads=n,
             max_iterations=level.max_iterations,
             rotation_epsilon=cfg.rotation_tolerance,
-            translation_epsilon=cfg.translation_tolerance,
+            translation_epsilon=criteria.translation_tolerance(cfg),
         )
         if ht.get("voxelmap") is not None:
             res = _sg().align(ht["voxelmap"], hs["pc"], **opts)

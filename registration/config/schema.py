@@ -8,6 +8,7 @@ kernels and backends are the names in their registries (``solvers.VARIANTS``,
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -79,10 +80,16 @@ class VerifyOptions(_Strict):
         description="off: the gates only; cheap: free space, residuals, overlap; thorough: also the "
                     "swap (round-trip) test and restarts from perturbed guesses.",
     )
-    sensor_origin: Literal["frame", "none"] | list[float] = Field(
-        "frame",
-        description="Where the target's sensor was, in the target frame: 'frame' (its origin), 'none' "
-                    "(unknown: object scans; the free-space check is skipped) or [x, y(, z)] (m).",
+    sensor_origin: Literal["auto", "frame", "none"] | list[float] = Field(
+        "auto",
+        description="Where the target's sensor was, in the target frame: 'auto' (its frame's origin when the "
+                    "target's profile says it is a single-viewpoint scan seen from there, else unknown), 'frame' "
+                    "(its origin), 'none' (unknown: the free-space check is skipped) or [x, y(, z)] (m).",
+    )
+    resolution: float | None = Field(
+        None, gt=0,
+        description="The verification's length unit (m); None: from the scene (the finest voxel, else the local "
+                    "point spacing at each point's range, never below the measured noise).",
     )
     max_free_space: float = Field(
         0.05, ge=0, le=1,
@@ -174,8 +181,14 @@ class ICPConfig(_Strict):
         description="Who runs the iterations: our loop, Open3D (legacy or tensor), or small_gicp (same Result).",
     )
     # --- prepare (shared by every backend)
-    voxel_size: float | list[float] | None = Field(
-        None, description="Voxel downsampling (m); a list (coarse to fine) is a coarse-to-fine pyramid."
+    voxel_size: float | list[float] | Literal["auto"] | None = Field(
+        "auto", description="Voxel downsampling (m); a list (coarse to fine) is a coarse-to-fine pyramid; None keeps "
+                            "every point in one level; auto: a pyramid from the scene profile (3D)."
+    )
+    voxel_points: int | None = Field(
+        None, ge=100,
+        description="voxel_size auto: the finest level keeps about this many points (None: every point up to "
+                    "150,000).",
     )
     max_range: float | None = Field(None, gt=0, description="Drop points farther than this from the sensor (m).")
     min_range: float = Field(0.0, ge=0, description="Drop points closer than this to the sensor (m).")
@@ -195,15 +208,27 @@ class ICPConfig(_Strict):
     projective_rows: int = Field(64, ge=1, le=4096, description="3D projective: range-image rows (beams).")
     projective_cols: int = Field(1024, ge=8, le=65536, description="3D projective: range-image azimuth bins.")
     projective_row_window: int = Field(1, ge=0, le=32, description="3D projective: rows searched either side.")
-    max_correspondence_distance: float | None = Field(
-        0.5, gt=0, description="Distance gate (m): pairs farther apart are rejected. None: no gate."
+    max_correspondence_distance: float | Literal["auto"] | None = Field(
+        "auto", description="Distance gate (m) of the finest level: pairs farther apart are rejected. None: no gate; "
+                            "auto: from the scene and the guess's uncertainty."
+    )
+    gate_voxels: float | None = Field(
+        None, gt=0,
+        description="Auto gates: a voxel level's gate in voxels after the first level (None: 4; scene.distances).",
+    )
+    init_uncertainty: list[float | None] | None = Field(
+        None, min_length=2, max_length=2,
+        description="[metres, degrees]: how far the initial guess may be from the truth; it sets the first level's "
+                    "gate and how coarse an auto pyramid starts. None (or either as null): from the scene "
+                    "(0.1 x its lever arm; 15 degrees for a single-viewpoint scan, 30 otherwise).",
     )
     mutual: bool = Field(False, description="Keep only reciprocal nearest neighbours.")
     normal_gate_deg: float | None = Field(
         None, gt=0, le=90, description="Reject pairs whose normals differ by more than this (degrees)."
     )
-    trim_ratio: float = Field(
-        1.0, gt=0, le=1, description="Trimmed ICP: keep this share of the gated pairs with smallest distance."
+    trim_ratio: float | Literal["auto"] = Field(
+        1.0, description="Trimmed ICP: keep this share of the gated pairs with smallest distance; auto: the share "
+                         "their distances say overlaps (fractional RMSD, weighting.trimming.auto_ratio)."
     )
     # --- weight
     kernel: KernelName = Field("none", description="IRLS robust kernel.")
@@ -212,11 +237,17 @@ class ICPConfig(_Strict):
     )
     kernel_scale_min: float | None = Field(
         None, ge=0,
-        description="Floor of the MAD kernel scale (residual units). None: 5 mm, annealed from the voxel size.",
+        description="Floor of the MAD kernel scale (residual units). None: the measured noise of the clouds.",
     )
-    vgicp_resolution: float | None = Field(
-        None, gt=0,
-        description="small_gicp backend, gicp: register to a Gaussian voxel map of this cell size (m), VGICP.",
+    kernel_scale_anneal: bool | None = Field(
+        None,
+        description="Anneal the floor from the first level's voxel size down to kernel_scale_min. None: unless "
+                    "kernel_scale_min is given.",
+    )
+    vgicp_resolution: float | Literal["auto"] | None = Field(
+        None,
+        description="small_gicp backend, gicp: register to a Gaussian voxel map of this cell size (m), VGICP; "
+                    "auto: the gate's voxels (4 finest voxels, scene.distances).",
     )
     # --- solve
     tikhonov: float = Field(
@@ -232,14 +263,21 @@ class ICPConfig(_Strict):
     )
     normal_k: int | None = Field(
         None, ge=3, le=100,
-        description="Neighbours for normals and GICP covariances (None: 7; 15 for raw, not voxelised, 3D).",
+        description="Neighbours for normals and GICP covariances (None: 7; 15 for a cloud whose neighbourhoods "
+                    "lie along scan rings, not voxelised).",
+    )
+    normal_max_gap: float | None = Field(
+        None, gt=0,
+        description="2D scan normals: consecutive returns farther apart than this are not joined (m). None: from "
+                    "the scene.",
     )
     min_linearity: float = Field(
         0.0, ge=0, le=1, description="Drop target points whose PCA neighbourhood is less line/plane-like."
     )
     # --- check
     max_iterations: int = Field(50, ge=1, le=10000, description="Iteration cap (per pyramid level).")
-    translation_tolerance: float = Field(1e-4, ge=0, description="Stop when the step is below this (m) ...")
+    translation_tolerance: float | None = Field(
+        None, ge=0, description="Stop when the step is below this (m) ... (None: a hundredth of the point spacing)")
     rotation_tolerance: float = Field(1e-4, ge=0, description="... and below this (rad).")
     cost_tolerance: float = Field(
         1e-8, ge=0, description="Stop when the relative change of the cost is below this."
@@ -259,15 +297,27 @@ class ICPConfig(_Strict):
     def _check(self) -> ICPConfig:
         if self.vgicp_resolution is not None and (self.backend != "small_gicp" or self.variant != "gicp"):
             raise ValueError("vgicp_resolution needs variant 'gicp' with backend 'small_gicp'")
+        vg = self.vgicp_resolution
+        if isinstance(vg, float) and not (math.isfinite(vg) and vg > 0):
+            raise ValueError("vgicp_resolution must be > 0 (or auto)")
         if self.kernel == "none" and self.kernel_scale is not None:
             raise ValueError("kernel_scale is set but kernel is 'none'")
         if isinstance(self.voxel_size, list):
-            if not self.voxel_size or any(v <= 0 for v in self.voxel_size):
+            if not self.voxel_size or not all(math.isfinite(v) and v > 0 for v in self.voxel_size):
                 raise ValueError("voxel_size: a list of positive sizes, coarse to fine")
             if self.pyramid:
                 raise ValueError("give either a voxel_size list or a pyramid, not both")
-        elif self.voxel_size is not None and self.voxel_size <= 0:
+        elif isinstance(self.voxel_size, float) and not (math.isfinite(self.voxel_size) and self.voxel_size > 0):
             raise ValueError("voxel_size must be > 0")
+        tr = self.trim_ratio
+        if isinstance(tr, float) and not (0.0 < tr <= 1.0):
+            raise ValueError("trim_ratio must be in (0, 1] or auto")
+        gate = self.max_correspondence_distance
+        if isinstance(gate, float) and not (math.isfinite(gate) and gate > 0):
+            raise ValueError("max_correspondence_distance must be > 0 (None: no gate; auto: from the scene)")
+        if self.init_uncertainty is not None and not all(v is None or (math.isfinite(v) and v > 0)
+                                                         for v in self.init_uncertainty):
+            raise ValueError("init_uncertainty: [metres, degrees], each > 0 or null (from the scene)")
         return self
 
 

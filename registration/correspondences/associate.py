@@ -11,6 +11,7 @@ from typing import Literal, Protocol
 import numpy as np
 
 from ..weighting import normal_gate, trim
+from ..weighting.trimming import auto_ratio
 from .kdtree import KDTreeMatcher
 from .mutual import mutual_mask
 from .projective import ProjectiveMatcher, SphericalProjectiveMatcher
@@ -37,7 +38,7 @@ class AssociationOptions(Protocol):
     threads: int | None
     normal_gate_deg: float | None
     mutual: bool
-    trim_ratio: float
+    trim_ratio: float | Literal["auto"]
 
 
 def make_matcher(kind: str, target, window: int = 4, sensor_origin=None, cfg=None) -> Matcher:
@@ -98,6 +99,7 @@ def associate(
     if cfg.mutual:
         valid &= mutual_mask(src_t, tgt.points, idx)
     sel = np.flatnonzero(valid)
-    if cfg.trim_ratio < 1.0:
-        sel = trim(sel, dist[sel], cfg.trim_ratio)
+    ratio = auto_ratio(dist[sel]) if cfg.trim_ratio == "auto" else cfg.trim_ratio
+    if ratio < 1.0:
+        sel = trim(sel, dist[sel], ratio)
     return src_t, sel, idx[sel]

@@ -10,6 +10,7 @@ Open3D's global-registration tutorial and KISS-Matcher's defaults, ``normal_r_ga
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -22,7 +23,7 @@ if TYPE_CHECKING:
     from ..config.schema import GlobalOptions
 
 __all__ = ["Features", "PairFeatures", "auto_voxel", "feature_voxel", "fpfh", "matched", "mutual_matches",
-           "pair_features"]
+           "pair_features", "voxel_for_count"]
 
 #: fewest points a cloud must keep at the feature voxel for FPFH matching to mean anything
 MIN_FEATURE_POINTS = 20
@@ -57,20 +58,27 @@ def _occupied(points: np.ndarray, voxel: float) -> int:
 def feature_voxel(points: np.ndarray, n_points: int) -> float:
     """The voxel size (m) at which ``points`` occupy about ``n_points`` voxels (within 10 %).
 
-    The count falls as a power of the size (about ``v^-2`` on surfaces): secant steps on the
-    log-log curve from ``diag / sqrt(n_points)`` converge in a few counts; bisection on the
-    bracket takes over if they do not. Counted on an even sample of at most 50,000 points.
+    Counted on an even sample of at most 50,000 points (``voxel_for_count``).
     """
     pts = points if len(points) <= 50_000 else points[np.linspace(0, len(points) - 1, 50_000).astype(np.int64)]
-    diag = float(np.linalg.norm(np.ptp(pts, axis=0)))
+    return voxel_for_count(lambda v: _occupied(pts, v), pts, min(n_points, len(pts)))
+
+
+def voxel_for_count(count: Callable[[float], int], points: np.ndarray, goal: int) -> float:
+    """The voxel size (m) at which ``count(voxel)`` -- the voxels ``points`` occupy -- is ``goal`` (within 10 %).
+
+    The count falls as a power of the size (about ``v^-2`` on surfaces): secant steps on the
+    log-log curve from ``diag / sqrt(goal)`` converge in a few counts; bisection on the
+    bracket takes over if they do not.
+    """
+    diag = float(np.linalg.norm([float(c.max() - c.min()) for c in points.T]))
     if not np.isfinite(diag) or diag <= 0:
         raise RegistrationError("the cloud has no extent: every point is at the same place")
-    goal = min(n_points, len(pts))
     lo, hi = np.log(diag * 1e-5), np.log(diag)  # log sizes: too many voxels below lo, too few above hi
     x, slope = np.log(diag / np.sqrt(goal)), -2.0
     prev: tuple[float, float] | None = None
     for _ in range(25):
-        n = _occupied(pts, float(np.exp(x)))
+        n = count(float(np.exp(x)))
         y = np.log(max(n, 1))
         if abs(n - goal) <= 0.1 * goal:
             break

@@ -20,6 +20,7 @@ import numpy as np
 from .. import lie
 from ..config.schema import GlobalOptions, ICPConfig
 from ..icp.loop import ICP, PreparedPair
+from ..scene.distances import Guess
 from ..types import Cloud, GlobalCandidate, GlobalReport, QualityVerdict, RegistrationError, Result
 from .base import GLOBAL_METHODS, GlobalAlignment, GlobalMethod, Hypothesis, SearchWindow
 
@@ -177,7 +178,8 @@ def register_global(icp: ICP, source: Cloud, target: Cloud, window: SearchWindow
         method proposes nothing, a registration from the window's centre whose verdict fails.
     """
     opts = icp.cfg.global_alignment
-    pair = icp.prepare(source, target, window.center)
+    # the refinements start from hypotheses: the pyramid and gates follow their accuracy (scene.distances)
+    pair = icp.prepare(source, target, window.center, Guess("hypothesis"))
     found = propose(pair, window, icp.cfg)
     hyps = found.hypotheses
     refined = [icp.register_prepared(pair, source, target, h.T) for h in hyps[:_refinable(hyps, opts)]]

@@ -27,9 +27,17 @@ CONVERGED_REASONS = (STEP_SIZE, COST_CHANGE, CYCLE)
 class Tolerances(Protocol):
     """The options the criteria read (``ICPConfig`` has them)."""
 
-    translation_tolerance: float
+    translation_tolerance: float | None  # None: not resolved yet (``scene.distances.resolve`` sets it)
     rotation_tolerance: float
     cost_tolerance: float
+
+
+def translation_tolerance(cfg: Tolerances) -> float:
+    """The step tolerance (m); a configuration reaching the loop has it resolved from the scene."""
+    t = cfg.translation_tolerance
+    if t is None:
+        raise ValueError("translation_tolerance: not resolved (scene.distances.resolve sets it from the spacing)")
+    return float(t)
 
 
 def step_sizes(dT: np.ndarray) -> tuple[float, float]:
@@ -51,11 +59,12 @@ def check(
     ``|prev - cost| <= cost_tolerance * prev`` (relative).
     """
     step_t, step_r = step_sizes(dT)
-    if step_t <= cfg.translation_tolerance and step_r <= cfg.rotation_tolerance:
+    tol_t = translation_tolerance(cfg)
+    if step_t <= tol_t and step_r <= cfg.rotation_tolerance:
         return STEP_SIZE, step_t, step_r
     if prev_dT is not None:
         ct, cr = step_sizes(dT @ prev_dT)
-        if ct <= cfg.translation_tolerance and cr <= cfg.rotation_tolerance:
+        if ct <= tol_t and cr <= cfg.rotation_tolerance:
             return CYCLE, step_t, step_r
     if np.isfinite(prev_cost) and abs(prev_cost - cost) <= cfg.cost_tolerance * max(prev_cost, 1e-300):
         return COST_CHANGE, step_t, step_r
@@ -71,4 +80,4 @@ def fixed_point(dT: np.ndarray | None, cfg: Tolerances) -> StopReason:
     if dT is None or not np.all(np.isfinite(dT)):
         return BACKEND
     st, sr = step_sizes(dT)
-    return STEP_SIZE if (st <= cfg.translation_tolerance and sr <= cfg.rotation_tolerance) else BACKEND
+    return STEP_SIZE if (st <= translation_tolerance(cfg) and sr <= cfg.rotation_tolerance) else BACKEND

@@ -18,10 +18,31 @@ import numpy as np
 from .. import lie
 from .._threads import single_blas_thread
 from ..backends import BACKENDS
-from ..backends.base import Backend, LevelOutcome, PreparedCloud, Prior, Progress, Pyramid, Role, RunContext
+from ..backends.base import (
+    Backend,
+    FinestClouds,
+    LevelOutcome,
+    PreparedCloud,
+    Prior,
+    Progress,
+    Pyramid,
+    Role,
+    RunContext,
+)
 from ..config.schema import ICPConfig
-from ..preprocess import CentredFrame, FeatureNeeds, centroid, crop_range, drop_invalid, remove_statistical_outliers
+from ..correspondences import KDTreeMatcher
+from ..preprocess import (
+    CentredFrame,
+    FeatureNeeds,
+    centroid,
+    crop_range,
+    drop_invalid,
+    remove_statistical_outliers,
+    voxel_downsample,
+)
 from ..quality.diagnostics import Rerun, diagnose_level
+from ..scene import SceneProfile, measure
+from ..scene.distances import Guess, SceneReport, finest_voxel, resolve
 from ..solvers import VARIANTS, make_prior
 from ..types import Cloud, Diagnostics, RegistrationError, Result, StopReason
 from .hooks import Inspector, NullInspector
@@ -32,11 +53,22 @@ __all__ = ["ICP", "PreparedPair"]
 
 @dataclass(frozen=True, eq=False)
 class _Prepared:
-    """A cleaned, centred cloud, its centroid, and how many points preparation dropped."""
+    """A cleaned, centred cloud, its centroid, how many points preparation dropped, its ordering
+    (``SceneProfile.ordering``) and role name."""
 
     cloud: Cloud
     centroid: np.ndarray
     n_dropped: int
+    ordering: str | None
+    name: str
+
+
+@dataclass(frozen=True, eq=False)
+class _Measured:
+    """The finest level's clouds with their trees, and their profiles (source, target)."""
+
+    clouds: FinestClouds
+    profiles: tuple[SceneProfile, SceneProfile]
 
 
 @dataclass(frozen=True, eq=False)
@@ -55,6 +87,11 @@ class PreparedPair:
         The initial ``T_target_source`` between the original frames, and between the centred ones.
     n_dropped_source, n_dropped_target : int
         Points dropped by the cleaning.
+    cfg : ICPConfig
+        The configuration of this pair's run: the ``ICP``'s with every ``auto`` length derived from
+        the clouds' profiles (``scene.distances.resolve``).
+    scene : SceneReport
+        The profiles and the derived lengths, with their reasons.
     """
 
     source: Cloud
@@ -65,6 +102,8 @@ class PreparedPair:
     T_centred: np.ndarray
     n_dropped_source: int
     n_dropped_target: int
+    cfg: ICPConfig
+    scene: SceneReport
 
 
 CloudPreparer = Callable[[Cloud, Role, FeatureNeeds, ICPConfig], PreparedCloud]
@@ -127,13 +166,13 @@ class ICP:
 
     def _register(self, source: Cloud, target: Cloud, init: np.ndarray | None, prior_pose: np.ndarray | None,
                   prior_information: np.ndarray | None) -> Result:
-        cfg, backend = self.cfg, self.backend
+        backend = self.backend
         if prior_pose is not None and not backend.supports_prior:
-            raise RegistrationError(f"prior_pose is only supported by the native backend, not {cfg.backend}")
+            raise RegistrationError(f"prior_pose is only supported by the native backend, not {self.cfg.backend}")
         pair = self.prepare(source, target, init)
         prior = self._prior(pair, prior_pose, prior_information)
-        outcome = backend.run(pair.pyramid, pair.T_centred, self.context(pair.frame, prior))
-        reruns = self._reruns(pair, source, target, prior, backend) if cfg.verify.mode == "thorough" else None
+        outcome = backend.run(pair.pyramid, pair.T_centred, self.context(pair, prior))
+        reruns = self._reruns(pair, source, target, prior, backend) if pair.cfg.verify.mode == "thorough" else None
         result = self.result(pair, outcome, reruns)
         if self.inspector is not None:
             self.inspector.on_result(result)
@@ -159,27 +198,38 @@ class ICP:
         Result
         """
         p = replace(pair, T_init=np.asarray(init, dtype=float), T_centred=pair.frame.centred(init))
-        outcome = self.backend.run(p.pyramid, p.T_centred, self.context(p.frame, None))
-        reruns = self._reruns(p, source, target, None, self.backend) if self.cfg.verify.mode == "thorough" else None
+        outcome = self.backend.run(p.pyramid, p.T_centred, self.context(p, None))
+        reruns = self._reruns(p, source, target, None, self.backend) if p.cfg.verify.mode == "thorough" else None
         return self.result(p, outcome, reruns)
 
-    def prepare(self, source: Cloud, target: Cloud, init: np.ndarray | None = None) -> PreparedPair:
+    def prepare(self, source: Cloud, target: Cloud, init: np.ndarray | None = None,
+                guess: Guess | None = None) -> PreparedPair:
         """Validate and prepare a pair exactly as ``register`` does before the backend runs.
 
-        The backend's ``check`` runs first (an option it cannot honour fails before any work);
+        Both clouds are cleaned and measured (``scene.measure``), the configuration's ``auto``
+        lengths are derived from the profiles and the guess (``scene.distances.resolve``), then the
+        backend's ``check`` runs (an option it cannot honour fails before any registration work);
         the pyramid's levels are built, with the backend's ``prepare``, when first used.
+
+        Parameters
+        ----------
+        source, target : Cloud
+        init : (d+1, d+1) array, optional
+            Initial ``T_target_source`` (identity when None).
+        guess : Guess, optional
+            How good ``init`` is known to be (a global hypothesis's accuracy); default: a plain guess.
 
         Returns
         -------
         PreparedPair
         """
         T0 = self._validate(source, target, init, "init")
-        self.backend.check(self.cfg, source.dim)
-        return self._prepare_pair(source, target, T0, self.backend.prepare)
+        return self._prepare_pair(source, target, T0, self.backend.prepare, guess, check=True)
 
-    def context(self, frame: CentredFrame, prior: Prior | None = None) -> RunContext:
-        """What the backend's ``run`` reads besides the pyramid (configuration, solver, frame, prior, inspector)."""
-        return RunContext(self.cfg, self.solver, frame, prior, self.inspector, self.progress)
+    def context(self, pair: PreparedPair, prior: Prior | None = None) -> RunContext:
+        """What the backend's ``run`` reads besides the pyramid (the pair's configuration, solver, frame,
+        prior, inspector)."""
+        return RunContext(pair.cfg, self.solver, pair.frame, prior, self.inspector, self.progress, pair.scene)
 
     def diagnose(self, source: Cloud, target: Cloud, T: np.ndarray, init: np.ndarray | None = None) -> Diagnostics:
         """Our diagnostics of the pose ``T`` (``T_target_source``), as ``register`` computes them at its end.
@@ -202,14 +252,15 @@ class ICP:
         """
         T0 = self._validate(source, target, T, "T")
         # our own features whatever the configured backend: the native backend's preparation
-        pair = self._prepare_pair(source, target, T0, BACKENDS.get("native").prepare)
+        pair = self._prepare_pair(source, target, T0, BACKENDS.get("native").prepare, Guess("exact"))
         finest = pair.pyramid.finest()
         T_init = None if init is None else np.asarray(init, dtype=float)
         reruns = (self._reruns(pair, source, target, None, BACKENDS.get("native"), adopt=False)
-                  if self.cfg.verify.mode == "thorough" else None)
-        fields, _, _ = diagnose_level(finest.source, finest.target, finest.level, pair.T_centred, self.cfg,
-                                      self.solver, pair.frame, None, T_init, reruns)
-        return Diagnostics(**fields)
+                  if pair.cfg.verify.mode == "thorough" else None)
+        fields, _, _ = diagnose_level(finest.source, finest.target, finest.level, pair.T_centred, pair.cfg,
+                                      self.solver, pair.frame, None, T_init, reruns, pair.scene,
+                                      (finest.source_tree, finest.target_tree))
+        return Diagnostics(**fields, scene=pair.scene)
 
     # ------------------------------------------------------------------ steps
     def _validate(self, source: Cloud, target: Cloud, init: np.ndarray | None, what: str) -> np.ndarray:
@@ -227,24 +278,53 @@ class ICP:
             raise RegistrationError(f"{what} must be a rigid {d + 1}x{d + 1} transform")
         return T0
 
-    def _prepare_pair(self, source: Cloud, target: Cloud, T0: np.ndarray, prepare: CloudPreparer) -> PreparedPair:
-        """Clean and centre both clouds, centre the initial pose, set up the pyramid."""
-        cfg = self.cfg
+    def _prepare_pair(self, source: Cloud, target: Cloud, T0: np.ndarray, prepare: CloudPreparer,
+                      guess: Guess | None = None, check: bool = False) -> PreparedPair:
+        """Clean, measure and centre both clouds, derive the pair's configuration, centre the initial
+        pose, set up the pyramid (``check``: the backend's check of the derived configuration)."""
         src = self._prepare(source, "source")
         tgt = self._prepare(target, "target")
+        _check_voxels(_given_voxels(self.cfg), src.cloud, tgt.cloud)  # before any voxel grid is built
+        finest = self._measure(src, tgt)
+        cfg, scene = resolve(self.cfg, finest.profiles[0], finest.profiles[1], guess, finest.clouds.voxel)
+        if check:
+            self.backend.check(cfg, source.dim)
         frame = CentredFrame(src.centroid, tgt.centroid)
         levels = build_levels(cfg)
         _check_voxels(levels, src.cloud, tgt.cloud)
         pyramid = Pyramid(src.cloud, tgt.cloud, levels,
                           lambda cloud, role, needs: prepare(cloud, role, needs, cfg),
                           self.solver.needs_normals, self.solver.needs_covariances, cfg.normal_gate_deg is not None,
-                          cfg.threads)
-        return PreparedPair(src.cloud, tgt.cloud, frame, pyramid, T0, frame.centred(T0), src.n_dropped, tgt.n_dropped)
+                          cfg.threads, finest.clouds)
+        return PreparedPair(src.cloud, tgt.cloud, frame, pyramid, T0, frame.centred(T0), src.n_dropped, tgt.n_dropped,
+                            cfg, scene)
+
+    def _measure(self, src: _Prepared, tgt: _Prepared) -> _Measured:
+        """The finest level's clouds (``scene.distances.finest_voxel``), their kd-trees and profiles.
+
+        Each cloud is measured as the registration's finest level will see it (every point by
+        default; the voxel the user chose), in its own frame (ranges from its frame's origin), on
+        the kd-tree that level's association and the diagnostics reuse.
+        """
+        cfg = self.cfg
+        voxel = finest_voxel(cfg, src.cloud, tgt.cloud)
+        clouds, trees, profiles = [], [], []
+        for p in (src, tgt):
+            c = p.cloud if voxel is None else voxel_downsample(p.cloud, voxel, cfg.threads)
+            if len(c) < lie.dof(c.dim):
+                raise RegistrationError(f"{p.name} has {len(c)} points at voxel size {voxel}; use a smaller voxel_size")
+            tree = KDTreeMatcher(c.points, cfg.threads)
+            clouds.append(c)
+            trees.append(tree)
+            profiles.append(measure(c, p.ordering, -p.centroid, tree))
+        finest = FinestClouds(voxel, clouds[0], clouds[1], trees[0], trees[1])
+        return _Measured(finest, (profiles[0], profiles[1]))
 
     def _prepare(self, cloud: Cloud, name: str) -> _Prepared:
-        """Drop invalid points, crop by range, remove outliers, centre (once per cloud)."""
+        """Drop invalid points, crop by range, remove outliers, measure the profile, centre (once per cloud)."""
         cfg = self.cfg
         min_pts = lie.dof(cloud.dim)
+        rings = cloud.attributes is not None and "ring" in cloud.attributes
         if cloud.attributes is not None:  # registration never reads them: no row selection to pay for
             cloud = cloud.with_(attributes=None)
         cloud, n_drop = drop_invalid(cloud, name, min_pts)
@@ -265,14 +345,14 @@ class ICP:
         else:
             centred = pts - c
         centred.setflags(write=False)  # fresh array: the Cloud takes it without a copy
-        return _Prepared(cloud.with_(points=centred), c, n_drop + n_crop + n_out)
+        return _Prepared(cloud.with_(points=centred), c, n_drop + n_crop + n_out, "rings" if rings else None, name)
 
     def _reruns(self, pair: PreparedPair, source: Cloud, target: Cloud, prior: Prior | None,
                 backend: Backend, adopt: bool = True) -> Rerun:
         """The registrations the thorough verification runs: restarts on the same prepared pair
         (its levels are already prepared), and the swapped pair from scratch."""
         quiet = self.cfg.model_copy(update={"verify": self.cfg.verify.model_copy(update={"mode": "off"})})
-        ctx = RunContext(self.cfg, self.solver, pair.frame, prior, None, self.progress)
+        ctx = RunContext(pair.cfg, self.solver, pair.frame, prior, None, self.progress, pair.scene)
 
         def rerun(T0_centred: np.ndarray) -> LevelOutcome:
             return backend.run(pair.pyramid, T0_centred, ctx)
@@ -286,7 +366,7 @@ class ICP:
     def _prior(self, pair: PreparedPair, prior_pose: np.ndarray | None,
                prior_information: np.ndarray | None) -> Prior | None:
         """The Tikhonov / prior-pose term in centred coordinates, or None."""
-        cfg = self.cfg
+        cfg = pair.cfg
         if cfg.tikhonov <= 0.0 and prior_pose is None:
             return None
         k = lie.dof(pair.source.dim)
@@ -304,11 +384,13 @@ class ICP:
         ``register`` is ``prepare`` -> ``backend.run`` -> ``result``; the three steps are public so
         that a caller can time or inspect them apart (``scripts/bench_3d.py``).
         """
-        cfg = self.cfg
+        cfg = pair.cfg
         finest = pair.pyramid.finest()
+        trees = (finest.source_tree, finest.target_tree)
         fields, fixed_point, better = diagnose_level(finest.source, finest.target, finest.level, outcome.T, cfg,
-                                                     self.solver, pair.frame, outcome, pair.T_init, reruns)
-        extras: dict = {}
+                                                     self.solver, pair.frame, outcome, pair.T_init, reruns, pair.scene,
+                                                     trees)
+        extras: dict = dict(outcome.notes)
         if better is not None:
             # a restart found a clearly better alignment: it is the result (the restarts' check says so,
             # and is kept); the other signals, swap included, are measured again at the new pose
@@ -316,7 +398,8 @@ class ICP:
             outcome = better
             again = None if reruns is None else Rerun(None, reruns.swap, reruns.adopt)
             fields, fixed_point, _ = diagnose_level(finest.source, finest.target, finest.level, outcome.T, cfg,
-                                                    self.solver, pair.frame, outcome, pair.T_init, again)
+                                                    self.solver, pair.frame, outcome, pair.T_init, again, pair.scene,
+                                                    trees)
             kept = tuple(c for c in fields["verification"] if c.name != "restarts") + tuple(checks)
             fields["verification"] = kept
             extras["taken_from_restart"] = True
@@ -332,6 +415,7 @@ class ICP:
             variant=cfg.variant,
             backend=cfg.backend,
             extras=extras,
+            scene=pair.scene,
         )
 
 
@@ -339,13 +423,21 @@ MAX_VOXELS_PER_AXIS = 1_000_000
 """Most voxels a level's grid may span along one axis of the clouds' bounding box."""
 
 
-def _check_voxels(levels: list[Level], source: Cloud, target: Cloud) -> None:
+def _given_voxels(cfg: ICPConfig) -> list[float]:
+    """The voxel sizes the user gave (``voxel_size`` as a size or a list, the pyramid's levels)."""
+    vox = cfg.voxel_size
+    out = list(vox) if isinstance(vox, list) else [vox] if isinstance(vox, float) else []
+    return out + [lv.voxel_size for lv in cfg.pyramid or [] if lv.voxel_size is not None]
+
+
+def _check_voxels(levels: list[Level] | list[float], source: Cloud, target: Cloud) -> None:
     """Refuse a voxel size so small for the clouds' extent that its grid cannot be indexed.
 
     Open3D indexes voxels with 32-bit integers and our Morton order with 21 bits per axis; far
     before either overflows, a voxel below a millionth of the extent keeps every point anyway.
     """
-    voxels = [lv.voxel_size for lv in levels if lv.voxel_size is not None]
+    given = [lv if isinstance(lv, float) else lv.voxel_size for lv in levels]
+    voxels = [v for v in given if v is not None]
     if not voxels:
         return
     # per-column reductions: np.ptp(axis=0) costs 8x as much on a tall (N, 3) array (2.8 ms on

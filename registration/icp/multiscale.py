@@ -43,24 +43,24 @@ def build_levels(cfg: ICPConfig) -> list[Level]:
     correspondence distance ``max_correspondence_distance * v_i / v_n``: the gate grows with the
     voxel size, so a coarse level can pull in a large initial error.
     """
-    d_fine = cfg.max_correspondence_distance
-    if isinstance(cfg.voxel_size, list):
-        v_fine = cfg.voxel_size[-1]
-        return [
-            Level(1, v, None if d_fine is None else d_fine * v / v_fine, cfg.max_iterations)
-            for v in cfg.voxel_size
-        ]
+    d_fine, vox = cfg.max_correspondence_distance, cfg.voxel_size
+    if d_fine == "auto" or vox == "auto":
+        raise ValueError("build_levels: voxel_size / max_correspondence_distance 'auto' are resolved first "
+                         "(scene.distances.resolve)")
+    if isinstance(vox, list):
+        v_fine = vox[-1]
+        return [Level(1, v, None if d_fine is None else d_fine * v / v_fine, cfg.max_iterations) for v in vox]
     levels = []
     for lv in cfg.pyramid or []:
         levels.append(
             Level(
                 stride=lv.stride,
-                voxel_size=lv.voxel_size if lv.voxel_size is not None else cfg.voxel_size,
+                voxel_size=lv.voxel_size if lv.voxel_size is not None else vox,
                 max_correspondence_distance=(
                     lv.max_correspondence_distance if lv.max_correspondence_distance is not None else d_fine
                 ),
                 max_iterations=lv.max_iterations or cfg.max_iterations,
             )
         )
-    levels.append(Level(1, cfg.voxel_size, d_fine, cfg.max_iterations))
+    levels.append(Level(1, vox, d_fine, cfg.max_iterations))
     return levels

@@ -21,9 +21,10 @@ from ..correspondences import make_matcher
 from ..correspondences.associate import associate
 from ..correspondences.kdtree import KDTreeMatcher
 from ..icp import criteria
+from ..scene.resolution import Resolution, resolution_model, sensor_origin
 from ..solvers import Truncation, make_pairs, solve_increment
 from ..solvers.base import rotation_scales
-from ..types import Cloud, RegistrationError, StopReason
+from ..types import Cloud, StopReason
 from ..weighting import IRLS, kernel_scale_floor
 from .covariance import covariance_from_hessian
 from .degeneracy import Degeneracy, analyse_degeneracy
@@ -36,6 +37,7 @@ if TYPE_CHECKING:
     from ..config.schema import ICPConfig
     from ..icp.multiscale import Level
     from ..preprocess import CentredFrame
+    from ..scene.distances import SceneReport
     from ..solvers import Solver
 
 __all__ = ["Rerun", "diagnose_level", "scene_resolution", "sensor_origin"]
@@ -69,7 +71,8 @@ class Rerun:
 def diagnose_level(
     source: Cloud, target: Cloud, level: Level, T: np.ndarray, cfg: ICPConfig, solver: Solver,
     frame: CentredFrame, evidence: LevelOutcome | None = None, T_init: np.ndarray | None = None,
-    reruns: Rerun | None = None,
+    reruns: Rerun | None = None, scene: SceneReport | None = None,
+    trees: tuple[KDTreeMatcher | None, KDTreeMatcher | None] = (None, None),
 ) -> tuple[dict[str, Any], StopReason | None, LevelOutcome | None]:
     """Our diagnostics at the centred pose ``T`` on one level's prepared, centred clouds.
 
@@ -95,6 +98,12 @@ def diagnose_level(
     reruns : Rerun, optional
         Registrations the thorough verification may run (restarts, swap); without them those
         signals say they were skipped.
+    scene : SceneReport, optional
+        The clouds' profiles: the verification's resolution model (``resolution_model``); without
+        it, the level's voxel or the target's median spacing.
+    trees : (KDTreeMatcher or None, KDTreeMatcher or None)
+        Kd-trees of exactly the source's and the target's points, when preparation built them
+        (``LevelClouds.source_tree`` / ``target_tree``): searched instead of new ones.
 
     Returns
     -------
@@ -108,7 +117,7 @@ def diagnose_level(
         A better alignment the restarts found (the caller takes it and diagnoses it), or None.
     """
     T_final = frame.original(T)
-    tree = _target_tree(target, cfg, evidence)
+    tree = _target_tree(target, cfg, evidence, trees[1])
     # a library's own system is the metric's Hessian: where the scene's constraint is read from
     # another one (point-to-point: ``Solver.geometry_hessian``), the pairs are searched instead
     if evidence is not None and evidence.system is not None and not solver.scene_from_normals:
@@ -127,11 +136,17 @@ def diagnose_level(
         T_init=T_final if T_init is None else T_init,
         T_final=T_final,
     )
-    resolution = scene_resolution(target, level, tree)
     sensor = _sensor_origin(cfg, frame, source.dim)
+    if scene is None:
+        res = Resolution(scene_resolution(target, level, tree))
+    else:
+        res = resolution_model(cfg, level, scene.target, sensor)
+    resolution = res.base
     ctx = None
     if cfg.verify.mode != "off":
-        ctx = _verify_context(source, target, level, T, cfg, sensor, tree(), resolution, T_final, reruns)
+        why = scene.setting("verify.sensor_origin") if scene is not None else None
+        ctx = _verify_context(source, target, level, T, cfg, sensor, tree(), res, T_final, reruns, trees[0],
+                              "" if why is None else why.rule)
     checks = () if ctx is None else run_signals(ctx, cfg.verify.mode)
     verdict = combine(gates, checks)
     fields = dict(
@@ -157,8 +172,10 @@ def diagnose_level(
     return fields, m.fixed_point, None if ctx is None else ctx.better()
 
 
-def _target_tree(target: Cloud, cfg: ICPConfig, evidence: LevelOutcome | None) -> Callable[[], KDTreeMatcher]:
-    """``() -> KDTreeMatcher`` of the target, built on first use: the backend's own when it is one.
+def _target_tree(target: Cloud, cfg: ICPConfig, evidence: LevelOutcome | None,
+                 prepared: KDTreeMatcher | None = None) -> Callable[[], KDTreeMatcher]:
+    """``() -> KDTreeMatcher`` of the target, built on first use: the backend's own when it is one,
+    else preparation's (``prepared``).
 
     One tree serves the verification, the resolution and (kd-tree correspondences, no evidence
     from the backend) the association; nothing builds it when none of them needs it.
@@ -166,6 +183,8 @@ def _target_tree(target: Cloud, cfg: ICPConfig, evidence: LevelOutcome | None) -
     held: list[KDTreeMatcher] = []
     if evidence is not None and isinstance(evidence.matcher, KDTreeMatcher):
         held.append(evidence.matcher)
+    elif prepared is not None:
+        held.append(prepared)
 
     def tree() -> KDTreeMatcher:
         if not held:
@@ -189,17 +208,6 @@ def scene_resolution(target: Cloud, level: Level, tree: Callable[[], KDTreeMatch
     return spacing if spacing > 0.0 else 1.0
 
 
-def sensor_origin(cfg: ICPConfig, d: int) -> np.ndarray | None:
-    """The target sensor's origin in the target's own frame (``verify.sensor_origin``), or None when unknown."""
-    origin = cfg.verify.sensor_origin
-    if origin == "none":
-        return None
-    o = np.zeros(d) if origin == "frame" else np.asarray(origin, dtype=float)
-    if o.shape != (d,):
-        raise RegistrationError(f"verify.sensor_origin must have {d} coordinates, got {len(o)}")
-    return o
-
-
 def _sensor_origin(cfg: ICPConfig, frame: CentredFrame, d: int) -> np.ndarray | None:
     """The target sensor's origin in the centred target frame, or None."""
     o = sensor_origin(cfg, d)
@@ -207,11 +215,13 @@ def _sensor_origin(cfg: ICPConfig, frame: CentredFrame, d: int) -> np.ndarray | 
 
 
 def _verify_context(source: Cloud, target: Cloud, level: Level, T: np.ndarray, cfg: ICPConfig,
-                    sensor: np.ndarray | None, matcher: KDTreeMatcher, resolution: float, T_final: np.ndarray,
-                    reruns: Rerun | None) -> VerifyContext:
-    """What the verification signals read at the pose (``matcher``: the kd-tree of the target)."""
+                    sensor: np.ndarray | None, matcher: KDTreeMatcher, resolution: Resolution, T_final: np.ndarray,
+                    reruns: Rerun | None, source_tree: KDTreeMatcher | None, sensor_why: str = "") -> VerifyContext:
+    """What the verification signals read at the pose (``matcher``: the kd-tree of the target;
+    ``source_tree``: the source's, when preparation built it)."""
     gate = level.max_correspondence_distance
-    return VerifyContext(source=source, target=target, T=T, cfg=cfg, resolution=resolution,
+    return VerifyContext(source=source, target=target, T=T, cfg=cfg, resolution=resolution.base,
+                         resolution_of=resolution.of, source_matcher=source_tree, sensor_why=sensor_why,
                          gate=float("inf") if gate is None else float(gate), sensor_origin=sensor,
                          matcher=matcher, T_original=T_final,
                          rerun=None if reruns is None else reruns.rerun,

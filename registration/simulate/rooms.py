@@ -167,19 +167,85 @@ def _round(rng: np.random.Generator, xy: np.ndarray) -> list[Scene]:
             cylinder([xy[0], xy[1], h], [xy[0], xy[1], h + shade_h], shade_r)]
 
 
-def room_scene(seed: int = 0) -> Scene:
+_TAG_CLUTTER = 0x434C5554  # the clutter's own stream: the furniture does not move with it
+
+
+def _wall_items(rng: np.random.Generator, size: np.ndarray) -> list[Scene]:
+    """What hangs on or stands out of the walls: on each wall one or two picture frames (2-4 cm
+    thick, 1.1-1.9 m up), and on one wall a door frame (two jambs and a lintel standing 4 cm out)
+    and a radiator (12 cm deep, 15 cm above the floor)."""
+    half = size[:2] / 2
+    parts: list[Scene] = []
+    walls = [(np.array([np.cos(w * np.pi / 2), np.sin(w * np.pi / 2)]), w) for w in range(4)]
+    for normal, w in walls:
+        along = np.array([-normal[1], normal[0]])
+        length = float(np.abs(along) @ half) * 2
+        dist = float(np.abs(normal) @ half)
+        R = rotation(w * np.pi / 2)
+        for _ in range(int(rng.integers(1, 3))):
+            wdt, hgt, thick = rng.uniform(0.3, 1.0), rng.uniform(0.3, 0.8), rng.uniform(0.02, 0.04)
+            u = rng.uniform(-length / 2 + wdt, length / 2 - wdt)
+            c = normal * (dist - thick / 2) + along * u
+            parts.append(box([c[0], c[1], rng.uniform(1.1, 1.9)], [thick, wdt, hgt], R))
+    normal, w = walls[int(rng.integers(4))]
+    along = np.array([-normal[1], normal[0]])
+    length = float(np.abs(along) @ half) * 2
+    dist = float(np.abs(normal) @ half)
+    R = rotation(w * np.pi / 2)
+    u = rng.uniform(-length / 2 + 0.6, length / 2 - 0.6)
+    for side in (-1, 1):  # the jambs of a 0.9 m door, 2.1 m high
+        c = normal * (dist - 0.02) + along * (u + side * 0.48)
+        parts.append(box([c[0], c[1], 1.05], [0.04, 0.08, 2.1], R))
+    c = normal * (dist - 0.02) + along * u
+    parts.append(box([c[0], c[1], 2.14], [0.04, 1.04, 0.08], R))
+    normal, w = walls[(w + int(rng.integers(1, 4))) % 4]
+    along = np.array([-normal[1], normal[0]])
+    length = float(np.abs(along) @ half) * 2
+    dist = float(np.abs(normal) @ half)
+    wdt = rng.uniform(0.6, 1.2)
+    u = rng.uniform(-length / 2 + wdt, length / 2 - wdt)
+    c = normal * (dist - 0.08) + along * u
+    parts.append(box([c[0], c[1], 0.4], [0.12, wdt, 0.5], rotation(w * np.pi / 2)))
+    return parts
+
+
+def _small_objects(rng: np.random.Generator, size: np.ndarray) -> list[Scene]:
+    """6-14 boxes, cylinders and balls of 5-35 cm at random places on the floor (where one meets a
+    piece of furniture it stands out of it)."""
+    half = size[:2] / 2
+    parts: list[Scene] = []
+    for _ in range(int(rng.integers(6, 15))):
+        xy = rng.uniform(-half + 0.3, half - 0.3)
+        kind, a = rng.random(), rng.uniform(0.05, 0.35)
+        if kind < 0.5:
+            dims = np.array([a, rng.uniform(0.05, 0.35), rng.uniform(0.05, 0.35)])
+            parts.append(box([xy[0], xy[1], dims[2] / 2], dims, rotation(rng.uniform(-np.pi, np.pi))))
+        elif kind < 0.8:
+            parts.append(cylinder([xy[0], xy[1], 0.0], [xy[0], xy[1], rng.uniform(0.1, 0.5)], a / 2))
+        else:
+            parts.append(ellipsoid([xy[0], xy[1], a / 2], [a / 2, a / 2, a / 2]))
+    return parts
+
+
+def room_scene(seed: int = 0, clutter: bool = True) -> Scene:
     """A random furnished room: its shell and the furniture as analytic primitives.
 
     The room is 4-7 m long (x), 3-6 m wide (y) and 2.4-3.0 m high, seen from inside. It holds 1-2
     tables (a top on four legs, sometimes a ball on it), 1-3 cabinets or open shelves and a sofa
     or a bed against the walls, 1-2 bins or floor lamps (cylinders), and 1-4 chairs, placed in
     that order, each at a random free position and yaw (pieces that do not fit are left out; a
-    bin or lamp then tries a wall). Random placement leaves no exact symmetry.
+    bin or lamp then tries a wall). Random placement leaves no exact symmetry. With ``clutter``
+    (the default) the walls get picture frames, a door frame and a radiator, and the floor 6-14
+    small boxes, cylinders and balls: a bare box room is mostly floor and walls, along which ICP
+    slides (measured: from the truth, 4 of 16 bare pairs ended 10-140 cm away with 10-100 cm
+    gates), where real rooms have that clutter.
 
     Parameters
     ----------
     seed : int
         Random seed: the room is a function of it alone.
+    clutter : bool
+        Wall items and small objects (drawn from their own stream: the furniture is the same either way).
 
     Returns
     -------
@@ -208,6 +274,9 @@ def room_scene(seed: int = 0) -> Scene:
             continue
         xy, yaw = spot
         parts += _round(rng, xy) if kind == "round" else build[kind](rng, xy, yaw, footprint)
+    if clutter:
+        extra = np.random.default_rng([seed, _TAG_CLUTTER])
+        parts += _wall_items(extra, size) + _small_objects(extra, size)
     return Scene.union(parts)
 
 

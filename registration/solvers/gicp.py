@@ -58,7 +58,7 @@ VARIANTS.register(Variant(
     description="Generalized-ICP: Mahalanobis distance under both points' plane-regularised covariances",
     solver=GICP,
     dims=(2, 3),
-    defaults={"kernel": "none", "max_correspondence_distance": 1.0},
+    defaults={"kernel": "none"},
     reference="Segal, Haehnel & Thrun, Generalized-ICP, RSS 2009",
     order=4,
 ))

@@ -21,7 +21,7 @@ VARIANTS.register(Variant(
     solver=PointToLine,
     dims=(2,),
     # Cauchy with a MAD scale: the best of the kernels on the ACES relations (docs/measurements.md)
-    defaults={"kernel": "cauchy", "max_correspondence_distance": 0.5},
+    defaults={"kernel": "cauchy"},
     reference="Censi, An ICP variant using a point-to-line metric, ICRA 2008",
     order=2,
 ))

@@ -20,7 +20,7 @@ VARIANTS.register(Variant(
     description="distance of each source point to the target's local plane (3D clouds)",
     solver=PointToPlane,
     dims=(3,),
-    defaults={"kernel": "huber", "max_correspondence_distance": 1.0},
+    defaults={"kernel": "huber"},
     reference="Chen & Medioni, IVC 1992; Low, TR04-004, 2004",
     order=3,
 ))

@@ -134,7 +134,7 @@ VARIANTS.register(Variant(
     description="Euclidean distance between paired points (2D and 3D)",
     solver=PointToPoint,
     dims=(2, 3),
-    defaults={"kernel": "huber", "trim_ratio": 0.9, "max_correspondence_distance": 0.5},
+    defaults={"kernel": "huber", "trim_ratio": 0.9},
     reference="Arun, Huang & Blostein, PAMI 1987; Umeyama, PAMI 1991; Besl & McKay, PAMI 1992",
     order=1,
 ))

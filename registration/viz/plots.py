@@ -80,9 +80,9 @@ def result_summary(result: Any) -> dict:
         ``T`` ((d+1, d+1) array), ``dim``, ``history`` (list of dicts with ``level``, ``cost``,
         ``n_inliers``, ``step_translation``, ``step_rotation``, ``kernel_scale``), ``stop_reason``,
         ``converged``, ``iterations``, ``variant``, ``backend``, ``fitness``, ``inlier_rmse`` (m),
-        ``condition_number``, ``quality_passed``, ``quality_reasons``, ``max_distance`` (the
-        configuration's ``max_correspondence_distance`` in m when the dictionary has a ``"config"``,
-        else NaN).
+        ``condition_number``, ``quality_passed``, ``quality_reasons``, ``max_distance`` (the gate
+        of the finest level in m: the scene report's ``max_correspondence_distance``, else the
+        dictionary's ``"config"``'s when it is a number, else NaN).
     """
     max_distance = float("nan")
     if isinstance(result, dict):
@@ -90,15 +90,22 @@ def result_summary(result: Any) -> dict:
         history = [dict(h) for h in (get("history") or [])]
         q = get("quality") or {}
         passed, reasons = bool(q.get("passed", False)), list(q.get("reasons", []))
+        scene = get("scene")
+        settings = {s.get("name"): s.get("value") for s in scene.get("settings", [])} if isinstance(scene, dict) else {}
         cfg = get("config")
-        if isinstance(cfg, dict):
-            max_distance = _num(cfg.get("max_correspondence_distance"))
+        gate = settings.get("max_correspondence_distance")  # the gate that ran (the config may say auto)
+        if gate is None and isinstance(cfg, dict):
+            gate = cfg.get("max_correspondence_distance")
+        max_distance = _num(gate) if isinstance(gate, (int, float, str)) and gate != "auto" else float("nan")
     else:
         def get(name: str, default: Any = None) -> Any:
             return getattr(result, name, default)
 
         history = [dict(h.__dict__) for h in result.history]
         passed, reasons = bool(result.quality.passed), list(result.quality.reasons)
+        setting = None if result.scene is None else result.scene.setting("max_correspondence_distance")
+        if setting is not None and isinstance(setting.value, (int, float)):
+            max_distance = float(setting.value)
     T = np.asarray(get("T_target_source"), dtype=float)
     if T.ndim != 2 or T.shape[0] != T.shape[1] or T.shape[0] not in (3, 4):
         raise ValueError(f"T_target_source must be a 3x3 or 4x4 matrix, got shape {T.shape}")

@@ -15,9 +15,10 @@ _MAD_TO_SIGMA = 1.482602218505602
 
 
 class ScaleOptions(Protocol):
-    """The option the floor reads (``ICPConfig`` has it)."""
+    """The options the floor reads (``ICPConfig`` has them)."""
 
     kernel_scale_min: float | None
+    kernel_scale_anneal: bool | None
 
 
 def mad_scale(residuals: np.ndarray, kernel: str, floor: float = 0.0) -> float:
@@ -49,8 +50,10 @@ def kernel_scale_floor(cfg: ScaleOptions, voxel: float | None) -> tuple[float, f
     Returns ``(start, end)``: the loop's first level anneals its floor from ``start`` to ``end``,
     halving it every iteration (graduated robustness, as in graduated non-convexity: Yang et al.,
     *Graduated non-convexity for robust spatial perception*, RA-L 2020); later levels, and the
-    diagnostics, use ``end``. ``end`` is ``cfg.kernel_scale_min`` (default 5 mm); ``start`` is the
-    voxel size when that is larger and ``kernel_scale_min`` was not set (else ``end``: no annealing).
+    diagnostics, use ``end``. ``end`` is ``cfg.kernel_scale_min`` (a registration derives it from
+    the clouds' measured noise, ``scene.distances``; 5 mm for a configuration used outside one);
+    ``start`` is the voxel size when that is larger and annealing is on
+    (``cfg.kernel_scale_anneal``, by default: unless ``kernel_scale_min`` was given), else ``end``.
 
     Why: far from the solution the MAD of the many pairs that already fit (the ground) sets a
     scale of millimetres, and IRLS then treats every wall still a metre from its place as an
@@ -59,6 +62,7 @@ def kernel_scale_floor(cfg: ScaleOptions, voxel: float | None) -> tuple[float, f
     the choice of the voxel size as the starting floor.
     """
     end = 0.005 if cfg.kernel_scale_min is None else cfg.kernel_scale_min
-    if cfg.kernel_scale_min is not None or voxel is None:
+    anneal = cfg.kernel_scale_anneal if cfg.kernel_scale_anneal is not None else cfg.kernel_scale_min is None
+    if not anneal or voxel is None:
         return end, end
     return max(end, float(voxel)), end

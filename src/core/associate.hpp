@@ -20,7 +20,8 @@ struct AssociationOptions {
   // exactly what weighting.gates.normal_gate compares with); NaN: no normal gate
   double normal_gate_min = std::numeric_limits<double>::quiet_NaN();
   bool mutual = false;
-  // share of the gated pairs kept (weighting.trimming.trim, min_keep 3); >= 1: no trimming
+  // share of the gated pairs kept (weighting.trimming.trim, min_keep 3); >= 1: no trimming;
+  // < 0: the share estimated from the pairs' distances (weighting.trimming.auto_ratio)
   double trim_ratio = 1.0;
   // OpenMP threads; <= 0: the matcher's default
   int threads = 0;

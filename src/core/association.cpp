@@ -52,9 +52,52 @@ void mutual_check(const std::vector<double>& src_t, std::size_t n, const double*
 // of K > 3 gated pairs keep the k = max(3, floor(ratio K + 1e-9)) with the smallest distance,
 // in increasing source order. Equal distances at the cut go to the smaller source index
 // (numpy's argpartition leaves them undefined).
+// weighting/trimming.py's auto_ratio, in the same operations (the same bits): over an even stride of
+// at most kAutoSample of the gated pairs (np.linspace(0, K - 1, S).astype(int64)), the squared
+// distances sorted, f = k / S and obj = sqrt(cumsum / k) / f^5; the largest f in [kAutoMin, 1]
+// where obj is smallest (Phillips, Liu & Tomasi, 3DIM 2007).
+constexpr double kAutoMin = 0.25;
+constexpr std::size_t kAutoSample = 4096;
+
+double auto_ratio(const std::vector<std::int64_t>& sel, const std::vector<double>& dist) {
+  const std::size_t K = sel.size();
+  if (K < 10) return 1.0;
+  const std::size_t S = std::min(K, kAutoSample);
+  std::vector<double> d2(S);
+  if (K <= kAutoSample) {
+    for (std::size_t i = 0; i < S; ++i) {
+      const double d = dist[static_cast<std::size_t>(sel[i])];
+      d2[i] = d * d;
+    }
+  } else {
+    const double step = static_cast<double>(K - 1) / static_cast<double>(S - 1);
+    for (std::size_t i = 0; i < S; ++i) {
+      const std::size_t j = i + 1 == S ? K - 1 : static_cast<std::size_t>(static_cast<double>(i) * step);
+      const double d = dist[static_cast<std::size_t>(sel[j])];
+      d2[i] = d * d;
+    }
+  }
+  std::sort(d2.begin(), d2.end());
+  const std::size_t lo = static_cast<std::size_t>(std::max(std::ceil(kAutoMin * static_cast<double>(S)) - 1.0, 0.0));
+  double cum = 0.0, best = std::numeric_limits<double>::infinity();
+  std::size_t best_k = S;
+  for (std::size_t i = 0; i < S; ++i) {
+    cum += d2[i];
+    if (i < lo) continue;
+    const double k = static_cast<double>(i + 1), f = k / static_cast<double>(S);
+    const double obj = std::sqrt(cum / k) / (f * f * f * f * f);
+    if (obj <= best) {
+      best = obj;
+      best_k = i + 1;
+    }
+  }
+  return static_cast<double>(best_k) / static_cast<double>(S);
+}
+
 void trim(std::vector<std::int64_t>& sel, const std::vector<double>& dist, double ratio) {
   const std::size_t K = sel.size();
   constexpr std::size_t min_keep = 3;
+  if (ratio < 0.0) ratio = auto_ratio(sel, dist);
   if (ratio >= 1.0 || K <= min_keep) return;
   const double kf = std::floor(ratio * static_cast<double>(K) + 1e-9);  // 0.29 * 100 is 28.999...
   const std::size_t k = std::max(min_keep, kf > 0.0 ? static_cast<std::size_t>(kf) : std::size_t{0});

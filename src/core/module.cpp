@@ -10,6 +10,7 @@ void bind_association(nb::module_& m);  // association.cpp: the kd-tree, gates, 
 void bind_loop(nb::module_& m);         // loop.cpp: one pyramid level of our loop
 void bind_prepare(nb::module_& m);      // prepare.cpp: voxels, Morton order, normals
 void bind_projective(nb::module_& m);   // projective.cpp: beam and range-image matchers
+void bind_scene(nb::module_& m);        // scene.cpp: the scene profile of a cloud
 
 NB_MODULE(_core, m) {
   m.doc() = "The compiled core of registration: our loop and preparation (numpy reference: REGISTRATION_PURE_PYTHON=1)";
@@ -30,5 +31,8 @@ NB_MODULE(_core, m) {
 #endif
 #ifdef REGCORE_HAS_PROJECTIVE
   bind_projective(m);
+#endif
+#ifdef REGCORE_HAS_SCENE
+  bind_scene(m);
 #endif
 }

@@ -60,13 +60,22 @@ class VerifyContext:
     cfg : ICPConfig
         The registration's configuration (``cfg.verify``: the signals' settings).
     resolution : float
-        The scene's length scale (m): ``Diagnostics.resolution``.
+        The scene's length scale (m): ``Diagnostics.resolution`` (at the target's median range).
+    resolution_of : callable
+        ``(points (n, d), centred target frame) -> (n,)``: the resolution at each point
+        (``quality.diagnostics.resolution_model``: it grows with range for a single-viewpoint target).
     gate : float
         The distance gate (m) of the finest level (``inf`` without one).
     sensor_origin : (d,) array or None
         The target sensor's origin in the centred target frame; None when unknown.
     matcher : KDTreeMatcher
         The kd-tree of the target (shared with the diagnostics' association).
+    sensor_why : str
+        Why the sensor origin is what it is, when the scene profile decided it (``verify.sensor_origin:
+        auto``); empty otherwise.
+    source_matcher : KDTreeMatcher or None
+        A kd-tree of the source's points in the centred *source* frame, when preparation built one
+        (``source_tree``, which builds one otherwise).
     T_original : (d+1, d+1) array
         The pose between the original frames (for ``swap``).
     rerun : callable or None
@@ -86,10 +95,13 @@ class VerifyContext:
     T: np.ndarray
     cfg: ICPConfig
     resolution: float
+    resolution_of: Callable[[np.ndarray], np.ndarray]
     gate: float
     sensor_origin: np.ndarray | None
     matcher: KDTreeMatcher
     T_original: np.ndarray
+    source_matcher: KDTreeMatcher | None = None
+    sensor_why: str = ""
     rerun: Callable[[np.ndarray], LevelOutcome] | None = None
     swap: Callable[[np.ndarray], tuple[np.ndarray, bool]] | None = None
     adopt: bool = False
@@ -116,6 +128,22 @@ class VerifyContext:
         """(n, d) the sampled source points (``sample``) at the pose."""
         return self.aligned_source()[self.sample]
 
+    def source_tree(self) -> KDTreeMatcher:
+        """The kd-tree of the source in its own centred frame (preparation's, else built once here)."""
+        if self.source_matcher is not None:
+            return self.source_matcher
+        if "source_tree" not in self._cache:
+            from ...correspondences.kdtree import KDTreeMatcher
+
+            self._cache["source_tree"] = KDTreeMatcher(self.source.points, self.cfg.threads)
+        return self._cache["source_tree"]
+
+    def local_resolution(self) -> np.ndarray:
+        """(n,) the resolution at each sampled aligned source point (``resolution_of``); computed once."""
+        if "res" not in self._cache:
+            self._cache["res"] = self.resolution_of(self.aligned_sample())
+        return self._cache["res"]
+
     def nn_distance(self) -> np.ndarray:
         """(n,) Euclidean distance of every sampled aligned source point to its nearest target
         point (``inf`` where none is within the gate); computed once."""
@@ -125,11 +153,13 @@ class VerifyContext:
         return self._cache["nn"]
 
     def score(self, T_c: np.ndarray) -> float:
-        """The tight fitness (share of the sampled source points within one resolution of the
+        """The tight fitness (share of the sampled source points within their resolution of the
         target) at any centred pose ``T_c``: compares restarts with the result."""
         d = self.source.dim
-        _, idx = self.matcher.match(self.source.points[self.sample] @ T_c[:d, :d].T + T_c[:d, d], self.resolution)
-        return float(np.mean(idx >= 0))
+        q = self.source.points[self.sample] @ T_c[:d, :d].T + T_c[:d, d]
+        res = self.resolution_of(q)
+        dist, idx = self.matcher.match(q, float(res.max()) if res.size else self.resolution)
+        return float(np.mean((idx >= 0) & (dist <= res)))
 
 
 @dataclass(frozen=True)

@@ -1,15 +1,11 @@
-# Object-scale 3D scans with partial overlap and a large initial error (measured on the Stanford
-# bunny scans, ~0.15 m objects, 34-56 degrees apart, 60-90 % overlap, from the identity):
-# point-to-plane on a voxel pyramid (3 cm -> 1.5 cm -> 5 mm; the gate grows with the voxel size,
-# 6 cm -> 3 cm -> 1 cm), trimming to the 70 % closest pairs and a Cauchy kernel with a MAD scale.
-# For room- or street-scale clouds scale every length by the scene size (see lidar_robust.yaml).
-# Object scans (a turntable scanner) are not in their scanner's frame: the free-space check has no
-# sensor origin to look from and is skipped; the other verification signals run.
+# 3D scans with partial overlap (object scans, fragments): what it changes from the defaults is
+# trimming to the 70 % closest pairs, a Cauchy kernel with a MAD scale, up to 100 iterations
+# per level. Lengths (pyramid, gates, kernel floor) and whether free space applies come from the
+# scene profile, at any scale.
 variant: point_to_plane
-voxel_size: [0.03, 0.015, 0.005]
-max_correspondence_distance: 0.01
 trim_ratio: 0.7
 kernel: cauchy
-kernel_scale_min: 0.0002
 max_iterations: 100
-verify: {sensor_origin: none}
+# Its guesses may be far off: the first level is set for rotations up to 90 deg (the default assumes
+# 30 for object scans): the identity between views 35-55 deg apart, measured on the Stanford scans.
+init_uncertainty: [null, 90]

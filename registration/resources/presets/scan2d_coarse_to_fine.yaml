@@ -1,8 +1,8 @@
-# 2D scans with a large initial error: a stride pyramid with a wide gate first, then the
-# recommended full-resolution run.
+# 2D scans with a large initial error: what it changes from the defaults is a stride pyramid (every
+# 4th, then every 2nd beam) before the full-resolution run; each level's gate grows with its stride
+# from the scene-derived one.
 variant: point_to_line
 kernel: cauchy
-max_correspondence_distance: 0.5
 pyramid:
-  - {stride: 4, max_correspondence_distance: 2.0, max_iterations: 30}
-  - {stride: 2, max_correspondence_distance: 1.0, max_iterations: 30}
+  - {stride: 4, max_iterations: 30}
+  - {stride: 2, max_iterations: 30}

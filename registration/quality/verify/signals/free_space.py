@@ -9,7 +9,8 @@ The target is binned into a polar
 (2D) or spherical (3D) image of its nearest return per cell; a source point is tested where its
 cell has a return, against the nearest return of that cell and its neighbours (the minimum over a
 3-cell / 3x3-cell window: a grazing surface or a cell boundary never makes a violation), with a
-margin of ``verify.free_space_margin`` resolutions.
+margin of ``verify.free_space_margin`` resolutions (each point's own: it grows with range for a
+single-viewpoint target, ``VerifyContext.local_resolution``).
 """
 
 from __future__ import annotations
@@ -96,9 +97,10 @@ class FreeSpaceImage:
         ia, ie = _cells(taz, tel, self.step, self.n_az, self.el0)
         np.minimum.at(self.zbuf, ie * self.n_az + ia, tr)
 
-    def count(self, query: np.ndarray, margin: float) -> tuple[int, int] | str:
-        """How many ``query`` points (in the target's frame) lie more than ``margin`` (m) in front of
-        a return: ``(n_in_free_space, n_tested)``, or why the test cannot run."""
+    def count(self, query: np.ndarray, margin: float | np.ndarray) -> tuple[int, int] | str:
+        """How many ``query`` points (in the target's frame) lie more than ``margin`` (m; one per
+        point, or one for all) in front of a return: ``(n_in_free_space, n_tested)``, or why the
+        test cannot run."""
         if self.why is not None:
             return self.why
         n_az, n_el = self.n_az, self.n_el
@@ -111,11 +113,12 @@ class FreeSpaceImage:
         if n_seen < max(10, int(0.05 * len(sr))):
             return f"only {n_seen} aligned source points fall where the target has returns"
         near = _nearest_around(self.zbuf, qa[seen], qe[seen], n_az, n_el)
-        return int((sr[seen] < near - margin).sum()), n_seen
+        m = margin[seen] if np.ndim(margin) else margin
+        return int((sr[seen] < near - m).sum()), n_seen
 
 
 def in_free_space(target, origin: np.ndarray, query: np.ndarray, resolution: float,
-                  margin: float) -> tuple[int, int] | str:
+                  margin: float | np.ndarray) -> tuple[int, int] | str:
     """How many ``query`` points (the aligned source, (N, d), target frame) lie more than ``margin``
     (m) in the free space the target observed: ``FreeSpaceImage(target, origin, resolution)`` built
     for this one query, then its ``count``."""
@@ -125,8 +128,9 @@ def in_free_space(target, origin: np.ndarray, query: np.ndarray, resolution: flo
 def measure(ctx: VerifyContext) -> Check:
     opts = ctx.cfg.verify
     if ctx.sensor_origin is None:
-        return skipped(NAME, "the target's sensor origin is unknown (verify.sensor_origin: none)")
-    margin = opts.free_space_margin * ctx.resolution
+        why = ctx.sensor_why or "verify.sensor_origin: none"
+        return skipped(NAME, f"the target's sensor origin is unknown ({why})")
+    margin = opts.free_space_margin * ctx.local_resolution()
     out = in_free_space(ctx.target, ctx.sensor_origin, ctx.aligned_sample(), ctx.resolution, margin)
     if isinstance(out, str):
         return skipped(NAME, out)

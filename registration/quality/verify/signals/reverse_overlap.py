@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ....correspondences.kdtree import KDTreeMatcher
+from .... import lie
 from ....types import Check
 from ..base import SIGNALS, Signal, VerifyContext, sample_indices
 
@@ -18,10 +18,13 @@ NAME = "reverse_overlap"
 
 def measure(ctx: VerifyContext) -> Check:
     opts = ctx.cfg.verify
-    tree = KDTreeMatcher(ctx.aligned_source(), ctx.cfg.threads)
     gate = ctx.gate if np.isfinite(ctx.gate) else 3.0 * ctx.resolution
-    # the share over at most SAMPLE target points, as for the source's statistics
-    _, idx = tree.match(ctx.target.points[sample_indices(len(ctx.target))], gate)
+    # the share over at most SAMPLE target points, as for the source's statistics; searched in the
+    # source's own tree with the target points taken into the source frame (distances are the same)
+    d = ctx.source.dim
+    Ti = lie.inverse(ctx.T)
+    q = ctx.target.points[sample_indices(len(ctx.target))] @ Ti[:d, :d].T + Ti[:d, d]
+    _, idx = ctx.source_tree().match(q, gate)
     share = float(np.mean(idx >= 0))
     ok = share >= opts.min_reverse_overlap
     detail = "" if ok else (f"only {100 * share:.0f} % of the target points have an aligned source point within "
